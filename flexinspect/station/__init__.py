@@ -1,0 +1,1 @@
+"""Station interfaces (Lights, Stage, Camera) and their backends."""

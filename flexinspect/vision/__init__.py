@@ -1,0 +1,2 @@
+"""Pure image functions: segmentation, focus measures, autofocus search, illumination
+quality and lead measurement. Nothing here imports ``station/``, ``sim/`` or the CLI."""
