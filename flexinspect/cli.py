@@ -1,0 +1,185 @@
+"""The command line: parse, call, print, exit status. Nothing else lives here.
+
+Exit status: 0 all chips pass (or the command did what it was asked); 1 some chip failed
+inspection; 2 bad input (recipe, stack, scene, station, flags); 3 hardware or
+communication fault. An error is one line on stderr; ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import click
+
+from flexinspect import __version__
+from flexinspect.errors import FlexinspectError
+
+EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_HARDWARE = 0, 1, 2, 3
+
+
+class FlexGroup(click.Group):
+    """A group that turns flexinspect errors into one line and an exit status."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except FlexinspectError as exc:
+            if ctx.meta.get("flexinspect.debug"):
+                raise
+            click.echo(f"flexinspect: error: {exc}", err=True)
+            ctx.exit(exc.exit_code)
+        except KeyboardInterrupt:
+            if ctx.meta.get("flexinspect.debug"):
+                raise
+            click.echo("flexinspect: interrupted", err=True)
+            ctx.exit(130)
+
+
+def _load_stack(path: str) -> Any:
+    from flexinspect.stack import open_stack
+
+    return open_stack(path)
+
+
+def _lights(text: str | None) -> Any:
+    from flexinspect.errors import InputError
+    from flexinspect.station.lightstate import LightState
+
+    if text is None:
+        return None
+    try:
+        return LightState.parse(text)
+    except ValueError as exc:
+        raise InputError(f"--lights: {exc}") from None
+
+
+def _echo_json(data: Any) -> None:
+    click.echo(json.dumps(data, indent=2))
+
+
+@click.group(cls=FlexGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="flexinspect")
+@click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
+@click.pass_context
+def main(ctx: click.Context, debug: bool) -> None:
+    """flexinspect: recipe-driven inspection of SMD parts (Roh et al. 2002)."""
+    ctx.meta["flexinspect.debug"] = debug
+
+
+@main.command()
+@click.argument("stack", type=click.Path(path_type=str))
+@click.option("--roi", help="Window X,Y,W,H in pixels (column, row, width, height).")
+@click.option("--measure", default=None, help="Focus measure (default sobel_variance).")
+@click.option("--search", default=None, help="Search (default: the benchmark's best).")
+@click.option("--start", "start_mm", type=float, help="Start z in mm (default: stage start).")
+@click.option("--coarse-step", "coarse_mm", type=float, help="Coarse hopping distance, mm.")
+@click.option("--fine-step", "fine_mm", type=float, help="Fine hopping distance, mm.")
+@click.option("--max-acquisitions", type=int, help="Largest number of frames to grab.")
+@click.option(
+    "--lights", "lights_json", help="Light state as JSON, e.g. '{\"leds\":[100,100,100]}'."
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the whole result as JSON.")
+def focus(
+    stack: str,
+    roi: str | None,
+    measure: str | None,
+    search: str | None,
+    start_mm: float | None,
+    coarse_mm: float | None,
+    fine_mm: float | None,
+    max_acquisitions: int | None,
+    lights_json: str | None,
+    as_json: bool,
+) -> None:
+    """Autofocus on a recorded STACK (directory with stack.yaml) and print the result."""
+    from flexinspect import sweep
+    from flexinspect.vision.focus import DEFAULT_MEASURE
+
+    st = _load_stack(stack)
+    result = sweep.focus_stack(
+        st,
+        window=sweep.parse_roi(roi, st.shape),
+        measure=measure or DEFAULT_MEASURE,
+        search=search,
+        lights=_lights(lights_json),
+        start_mm=start_mm,
+        coarse_step_mm=coarse_mm,
+        fine_step_mm=fine_mm,
+        max_acquisitions=max_acquisitions,
+    )
+    data = result.to_dict()
+    if as_json:
+        _echo_json(data)
+        return
+    state = "focused" if data["focused"] else f"NOT focused ({data.get('reason') or 'no peak'})"
+    click.echo(
+        f"z = {data['z_mm']:.4f} mm  {state}\n"
+        f"search {data['search']}, measure {data['measure']}: {data['acquisitions']} "
+        f"acquisitions, travel {data['travel_mm']:.3f} mm, {data['reversals']} reversals, "
+        f"confidence {data['confidence']:.2f}"
+    )
+
+
+@main.command()
+@click.argument("stack", type=click.Path(path_type=str))
+@click.option("--roi", help="Window X,Y,W,H in pixels (column, row, width, height).")
+@click.option("--measure", "measures", multiple=True, help="Focus measure (repeatable; 'all').")
+@click.option("--lights", "lights_json", help="Light state as JSON.")
+@click.option("--json", "as_json", is_flag=True, help="Print the curves as JSON.")
+@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), help="Write a PNG.")
+def curve(
+    stack: str,
+    roi: str | None,
+    measures: Sequence[str],
+    lights_json: str | None,
+    as_json: bool,
+    plot: Path | None,
+) -> None:
+    """The exhaustive focus curve of a recorded STACK: each measure at every z."""
+    from flexinspect import sweep
+    from flexinspect.vision.focus import DEFAULT_MEASURE, MEASURES
+
+    st = _load_stack(stack)
+    names = list(measures) or [DEFAULT_MEASURE]
+    if "all" in names:
+        names = list(MEASURES)
+    result = sweep.focus_curve(
+        st, names, window=sweep.parse_roi(roi, st.shape), lights=_lights(lights_json)
+    )
+    data = result.to_dict()
+    data["stack"] = str(st.directory)
+    if plot is not None:
+        sweep.plot_curve(result, plot, title=f"{st.directory.name} {roi or ''}")
+        data["plot"] = str(plot)
+    if as_json:
+        _echo_json(data)
+        return
+    header = "z_mm".rjust(9) + "".join(n[:22].rjust(24) for n in names)
+    click.echo(header)
+    for i, z in enumerate(result.z_mm):
+        row = f"{z:9.3f}" + "".join(
+            f"{v:14.6g} ({n:4.2f})".rjust(24)
+            for v, n in ((result.raw[m][i], result.normalized(m)[i]) for m in names)
+        )
+        click.echo(row)
+    click.echo("best z:" + "".join(f"{result.best_z(m):.3f}".rjust(24) for m in names))
+    if plot is not None:
+        click.echo(f"plot written to {plot}")
+
+
+@main.command()
+@click.argument("what", type=click.Choice(["stack"]))
+def schema(what: str) -> None:
+    """Print the JSON Schema of a file format."""
+    from flexinspect.stack import stack_json_schema
+
+    schemas = {"stack": stack_json_schema}
+    _echo_json(schemas[what]())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

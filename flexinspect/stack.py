@@ -1,0 +1,656 @@
+"""Image stacks, format ``flexinspect-stack/1`` (DESIGN.md, "Stack format").
+
+A stack is a directory with ``stack.yaml`` and image files below it. It is what
+``flexinspect simulate`` and ``flexinspect record`` write and what replay reads.
+
+Replay answers a grab for a light state and a z:
+
+1. a frame with exactly that light state at the recorded z nearest to the asked z,
+   within ``z_tolerance_mm`` when ``stack.yaml`` gives it, else within half the z spacing
+   around that frame (0.001 mm for a state recorded at one z);
+2. else *superposition*: light transport is linear, so the image under several sources is
+   ``black + sum_i (a_i / a_i_rec) * (B_i - black)``, clipped to ``saturation``, where
+   ``B_i`` is a frame with only source ``i`` lit at the nearest z (same tolerance rule);
+   a partial diffuser level blends the clear and the diffused frame of its layer;
+3. else :class:`~flexinspect.errors.ReplayError` naming the state, the z and what the
+   stack holds.
+
+Rule 2 is also tried when the exact state is recorded but not near the asked z (an
+extension of DESIGN.md: a stack recorded with ``--basis`` answers at the focused z by
+superposition even for states recorded elsewhere); the error then names both.
+
+Frames are decoded lazily and kept in a cache bounded in bytes, so a stack larger than
+memory can be replayed.
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+import os
+import tempfile
+from collections import OrderedDict
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, model_validator
+
+from flexinspect.errors import InputError, ReplayError
+from flexinspect.station.lightstate import LightState
+from flexinspect.yamlio import YamlDocument, load_yaml, validate
+
+FORMAT = "flexinspect-stack/1"
+STACK_FILE = "stack.yaml"
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg")
+SINGLE_Z_TOLERANCE_MM = 0.001
+_EPS = 1e-9
+DEFAULT_CACHE_BYTES = 512 * 1024 * 1024
+
+
+# -- the stack.yaml schema ------------------------------------------------------------
+
+
+class FrameSpec(BaseModel):
+    """One recorded frame: its image file, the camera z and the light state."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    image: str = Field(description="Image path relative to the stack directory.")
+    z_mm: float = Field(description="Camera position at which the frame was taken.")
+    lights: LightState = Field(default_factory=LightState)
+
+
+class TruthLeads(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    count: int = Field(ge=0)
+    pitch_mm: float | None = None
+
+
+class TruthPart(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    family: str
+    bbox_px: tuple[int, int, int, int]
+    focus_z_mm: float
+    leads: TruthLeads | None = None
+
+
+class Truth(BaseModel):
+    """Ground truth for tests and benchmarks; the pipeline never reads it."""
+
+    model_config = ConfigDict(extra="allow")
+
+    parts: list[TruthPart] = Field(default_factory=list)
+
+
+class StackSpec(BaseModel):
+    """The contents of ``stack.yaml``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: str = Field(description=f"Always '{FORMAT}'.")
+    pixel_size_mm: PositiveFloat = Field(description="Object-side size of one pixel.")
+    black_level: float = Field(0.0, ge=0, description="Sensor offset in DN.")
+    saturation: PositiveFloat = Field(255.0, description="Largest DN the sensor gives.")
+    start_z_mm: float | None = Field(None, description="Where the replay stage starts.")
+    z_tolerance_mm: PositiveFloat | None = Field(
+        None, description="How far from a recorded z a replay may answer."
+    )
+    frames: list[FrameSpec] = Field(min_length=1)
+    truth: Truth | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> StackSpec:
+        if self.format != FORMAT:
+            raise ValueError(f"unknown stack format {self.format!r}; expected {FORMAT!r}")
+        if self.saturation <= self.black_level:
+            raise ValueError(
+                f"saturation ({self.saturation}) must be above black_level ({self.black_level})"
+            )
+        return self
+
+
+def stack_json_schema() -> dict[str, Any]:
+    """The JSON Schema of ``stack.yaml``, generated from :class:`StackSpec`."""
+    schema = StackSpec.model_json_schema()
+    schema["$id"] = "https://flexinspect.invalid/schema/stack-1.json"
+    schema["title"] = "flexinspect-stack/1"
+    return schema
+
+
+# -- images ---------------------------------------------------------------------------
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image file as a 2-D grayscale uint8 or uint16 array.
+
+    PNG and TIFF at 8 or 16 bits are read as they are; JPEG and colour images are
+    converted to grayscale (ITU-R BT.601 weights, as OpenCV does).
+
+    Raises
+    ------
+    InputError
+        When the file is missing, cannot be decoded, or is not 8/16-bit.
+    """
+    path = Path(path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such image file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the image ({exc.strerror or exc})") from None
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if image is None:
+        raise InputError(f"{path}: cannot decode the image (expected PNG, TIFF or JPEG)")
+    if image.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        image = image[:, :, 0] if image.shape[2] == 1 else cv2.cvtColor(image, code)
+    if image.dtype not in (np.uint8, np.uint16):
+        raise InputError(f"{path}: {image.dtype} image, expected 8- or 16-bit grayscale")
+    return np.ascontiguousarray(image)
+
+
+def write_image(path: str | Path, image: np.ndarray) -> None:
+    """Write a 2-D uint8/uint16 image as PNG or TIFF (by the suffix)."""
+    path = Path(path)
+    if image.ndim != 2 or image.dtype not in (np.uint8, np.uint16):
+        raise ValueError(
+            f"image must be 2-D uint8 or uint16, got {image.dtype} of shape {image.shape}"
+        )
+    ok, buf = cv2.imencode(path.suffix or ".png", image)
+    if not ok:
+        raise InputError(f"{path}: cannot encode the image as {path.suffix}")
+    buf.tofile(path)
+
+
+class _ByteLRU:
+    """A least-recently-used cache of arrays bounded by their total size in bytes."""
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self.nbytes = 0
+        self._items: OrderedDict[int, np.ndarray] = OrderedDict()
+
+    def get(self, key: int) -> np.ndarray | None:
+        item = self._items.get(key)
+        if item is not None:
+            self._items.move_to_end(key)
+        return item
+
+    def put(self, key: int, value: np.ndarray) -> None:
+        if value.nbytes > self.max_bytes:
+            return
+        self._items[key] = value
+        self.nbytes += value.nbytes
+        while self.nbytes > self.max_bytes:
+            _, old = self._items.popitem(last=False)
+            self.nbytes -= old.nbytes
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+# -- reading and replay ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Basis:
+    z_mm: float
+    index: int
+    weight: float
+
+
+class Stack:
+    """A ``flexinspect-stack/1`` stack opened for replay. Use :func:`open_stack`."""
+
+    def __init__(
+        self,
+        directory: Path,
+        spec: StackSpec,
+        doc: YamlDocument,
+        *,
+        cache_bytes: int = DEFAULT_CACHE_BYTES,
+    ) -> None:
+        self.directory = directory
+        self.spec = spec
+        self.doc = doc
+        self.frames = spec.frames
+        self._paths = [self._resolve_image(i, f) for i, f in enumerate(spec.frames)]
+        self._cache = _ByteLRU(cache_bytes)
+        self._shape: tuple[int, int] | None = None
+        self._shape_from: int | None = None
+        self._dtype: np.dtype[Any] | None = None
+        self.decodes = 0
+
+        by_state: dict[LightState, list[tuple[float, int]]] = {}
+        for i, frame in enumerate(spec.frames):
+            by_state.setdefault(frame.lights, []).append((frame.z_mm, i))
+        for state, entries in by_state.items():
+            entries.sort()
+            for (z0, i0), (z1, i1) in itertools.pairwise(entries):
+                if abs(z1 - z0) <= _EPS:
+                    raise InputError(
+                        f"{doc.where(('frames', i1))}: frames[{i1}] repeats frames[{i0}]: "
+                        f"both are {state.describe()} at z = {z1:g} mm; expected one frame "
+                        "per light state and z"
+                    )
+        self._by_state = by_state
+
+        basis: dict[str, dict[float, _Basis]] = {}
+        for i, frame in enumerate(spec.frames):
+            single = frame.lights.single_source()
+            if single is None:
+                continue
+            name, weight = single
+            per_z = basis.setdefault(name, {})
+            old = per_z.get(frame.z_mm)
+            if old is None or weight > old.weight:  # the brightest recording of a source
+                per_z[frame.z_mm] = _Basis(frame.z_mm, i, weight)
+        self._basis = {
+            name: sorted(per_z.values(), key=lambda b: b.z_mm) for name, per_z in basis.items()
+        }
+
+    # -- facts ------------------------------------------------------------------------
+
+    @property
+    def path(self) -> Path:
+        """The ``stack.yaml`` file."""
+        return self.doc.path
+
+    @property
+    def pixel_size_mm(self) -> float:
+        return self.spec.pixel_size_mm
+
+    @property
+    def black_level(self) -> float:
+        return self.spec.black_level
+
+    @property
+    def saturation(self) -> float:
+        return self.spec.saturation
+
+    @property
+    def truth(self) -> dict[str, Any] | None:
+        return self.spec.truth.model_dump() if self.spec.truth is not None else None
+
+    @property
+    def states(self) -> list[LightState]:
+        """The distinct light states recorded, in order of first appearance."""
+        return list(self._by_state)
+
+    @property
+    def basis_sources(self) -> list[str]:
+        """The basis sources with at least one single-source frame."""
+        return list(self._basis)
+
+    @property
+    def n_layers(self) -> int:
+        """The highest LED layer any frame lights."""
+        return max((f.lights.n_layers_used for f in self.frames), default=0)
+
+    @property
+    def z_range(self) -> tuple[float, float]:
+        zs = [f.z_mm for f in self.frames]
+        return min(zs), max(zs)
+
+    @property
+    def start_z_mm(self) -> float:
+        """Where a replay stage starts: ``start_z_mm``, else the first frame's z."""
+        if self.spec.start_z_mm is not None:
+            return self.spec.start_z_mm
+        return self.frames[0].z_mm
+
+    def z_values(self, state: LightState) -> list[float]:
+        """The recorded z of ``state``, ascending (empty when not recorded)."""
+        return [z for z, _ in self._by_state.get(state, [])]
+
+    def z_spacing(self, state: LightState) -> float | None:
+        """The median z step of ``state``'s frames (None for fewer than two)."""
+        zs = self.z_values(state)
+        if len(zs) < 2:
+            return None
+        return float(np.median(np.diff(zs)))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns) of the frames (decodes the first frame when needed)."""
+        if self._shape is None:
+            self.image(0)
+        assert self._shape is not None
+        return self._shape
+
+    # -- frames -----------------------------------------------------------------------
+
+    def _resolve_image(self, i: int, frame: FrameSpec) -> Path:
+        where = self.doc.where(("frames", i, "image"))
+        rel = Path(frame.image)
+        if rel.is_absolute() or frame.image.startswith(("/", "\\")):
+            raise InputError(
+                f"{where}: frames[{i}].image: {frame.image!r} is absolute; expected a path "
+                "relative to the stack directory"
+            )
+        if ".." in rel.parts:
+            raise InputError(
+                f"{where}: frames[{i}].image: {frame.image!r} goes through '..'; expected a "
+                "path inside the stack directory"
+            )
+        path = self.directory / rel
+        root = self.directory.resolve()
+        try:
+            real = path.resolve(strict=True)
+        except FileNotFoundError:
+            raise InputError(
+                f"{where}: frames[{i}].image: {frame.image!r} does not exist in {self.directory}"
+            ) from None
+        except OSError as exc:
+            raise InputError(f"{where}: frames[{i}].image: cannot resolve ({exc})") from None
+        if not real.is_relative_to(root):
+            raise InputError(
+                f"{where}: frames[{i}].image: {frame.image!r} is a link to {real}, outside "
+                "the stack directory"
+            )
+        if not real.is_file():
+            raise InputError(f"{where}: frames[{i}].image: {frame.image!r} is not a file")
+        return path
+
+    def image(self, index: int) -> np.ndarray:
+        """The decoded frame ``index`` (read-only; cached)."""
+        cached = self._cache.get(index)
+        if cached is not None:
+            return cached
+        try:
+            image = read_image(self._paths[index])
+        except InputError as exc:
+            raise InputError(f"{exc} (frames[{index}] of {self.path})") from None
+        self.decodes += 1
+        shape = (int(image.shape[0]), int(image.shape[1]))
+        if self._shape is None:
+            self._shape, self._shape_from, self._dtype = shape, index, image.dtype
+        elif shape != self._shape:
+            raise InputError(
+                f"{self._paths[index]}: frames[{index}] is {shape[1]} x {shape[0]} px but "
+                f"frames[{self._shape_from}] is {self._shape[1]} x {self._shape[0]} px; "
+                f"expected every frame of {self.path} to have the same size"
+            )
+        image.setflags(write=False)
+        self._cache.put(index, image)
+        return image
+
+    def verify(self) -> None:
+        """Decode every frame once: every image readable and of one size."""
+        for i in range(len(self.frames)):
+            self.image(i)
+
+    # -- replay -----------------------------------------------------------------------
+
+    def _nearest(self, zs: list[float], z_mm: float) -> int:
+        k = bisect.bisect_left(zs, z_mm)
+        if k == 0:
+            return 0
+        if k == len(zs):
+            return len(zs) - 1
+        return k if zs[k] - z_mm < z_mm - zs[k - 1] else k - 1
+
+    def _tolerance(self, zs: list[float], k: int) -> float:
+        if self.spec.z_tolerance_mm is not None:
+            return self.spec.z_tolerance_mm
+        if len(zs) == 1:
+            return SINGLE_Z_TOLERANCE_MM
+        gaps = []
+        if k > 0:
+            gaps.append(zs[k] - zs[k - 1])
+        if k < len(zs) - 1:
+            gaps.append(zs[k + 1] - zs[k])
+        return max(gaps) / 2
+
+    def _match_z(self, zs: list[float], z_mm: float) -> int | None:
+        k = self._nearest(zs, z_mm)
+        if abs(zs[k] - z_mm) <= self._tolerance(zs, k) + _EPS:
+            return k
+        return None
+
+    def lookup(self, state: LightState, z_mm: float) -> int | None:
+        """Index of the frame with exactly ``state`` nearest ``z_mm`` within tolerance."""
+        entries = self._by_state.get(state)
+        if not entries:
+            return None
+        k = self._match_z([z for z, _ in entries], z_mm)
+        return None if k is None else entries[k][1]
+
+    def superposition_plan(self, state: LightState, z_mm: float) -> list[tuple[int, float]] | None:
+        """``[(frame index, gain)]`` composing ``state`` at ``z_mm``, or None."""
+        plan = []
+        for source, weight in state.source_weights().items():
+            entries = self._basis.get(source)
+            if not entries:
+                return None
+            k = self._match_z([b.z_mm for b in entries], z_mm)
+            if k is None:
+                return None
+            plan.append((entries[k].index, weight / entries[k].weight))
+        return plan or None
+
+    def render(self, state: LightState, z_mm: float) -> np.ndarray:
+        """The image under ``state`` at ``z_mm`` (DESIGN.md replay rules 1-3)."""
+        index = self.lookup(state, z_mm)
+        if index is not None:
+            return self.image(index)
+        plan = self.superposition_plan(state, z_mm)
+        if plan is not None:
+            return self.superpose(plan)
+        raise ReplayError(self._miss_message(state, z_mm))
+
+    def superpose(self, plan: list[tuple[int, float]]) -> np.ndarray:
+        """``black + sum gain_i * (B_i - black)``, clipped to [0, saturation]."""
+        black = float(self.black_level)
+        first = self.image(plan[0][0])
+        acc = np.zeros(first.shape, np.float32)
+        for index, gain in plan:
+            frame = self.image(index)
+            # acc += gain * frame (one pass per source, no temporaries)
+            cv2.scaleAdd(frame.astype(np.float32, copy=False), gain, acc, dst=acc)
+        total_gain = sum(gain for _, gain in plan)
+        acc += black * (1.0 - total_gain)
+        np.clip(acc, 0.0, float(self.saturation), out=acc)
+        return np.rint(acc).astype(first.dtype)
+
+    def _miss_message(self, state: LightState, z_mm: float) -> str:
+        head = f"{self.path}: no frame for {state.describe()} at z = {z_mm:g} mm"
+        zs = self.z_values(state)
+        if zs:
+            k = self._nearest(zs, z_mm)
+            head += (
+                f" (the nearest recorded z of that state is {zs[k]:g} mm, tolerance "
+                f"{self._tolerance(zs, k):g} mm)"
+            )
+        missing = [
+            source
+            for source in state.source_weights()
+            if not self._basis.get(source)
+            or self._match_z([b.z_mm for b in self._basis[source]], z_mm) is None
+        ]
+        if missing:
+            head += (
+                "; superposition lacks single-source frames of "
+                + ", ".join(missing)
+                + " near that z"
+            )
+        held = "; ".join(
+            f"{s.describe()} at {_z_summary(self.z_values(s))}" for s in self.states[:8]
+        )
+        more = f" and {len(self.states) - 8} more states" if len(self.states) > 8 else ""
+        return f"{head}; the stack holds {held}{more}"
+
+
+def _z_summary(zs: list[float]) -> str:
+    if not zs:
+        return "no z"
+    if len(zs) == 1:
+        return f"z = {zs[0]:g} mm"
+    return f"{len(zs)} z from {zs[0]:g} to {zs[-1]:g} mm"
+
+
+def open_stack(path: str | Path, *, cache_bytes: int = DEFAULT_CACHE_BYTES) -> Stack:
+    """Open a stack directory (or its ``stack.yaml``) for replay.
+
+    Every image path is checked (relative, inside the directory, existing) and every
+    (light state, z) must be unique; images are decoded only when asked for.
+
+    Raises
+    ------
+    InputError
+        With one line naming the file, the place and what was expected.
+    """
+    path = Path(path)
+    if path.is_dir():
+        directory, yaml_path = path, path / STACK_FILE
+    elif path.name == STACK_FILE or path.suffix in (".yaml", ".yml"):
+        directory, yaml_path = path.parent, path
+    else:
+        directory, yaml_path = path, path / STACK_FILE
+    if not directory.exists():
+        raise InputError(f"{directory}: no such stack directory")
+    if not yaml_path.is_file():
+        raise InputError(f"{directory}: not a stack: {STACK_FILE} is missing")
+    doc = load_yaml(yaml_path, what="stack file")
+    if isinstance(doc.data, dict) and doc.data.get("format") not in (None, FORMAT):
+        raise InputError(
+            f"{doc.where(('format',))}: format: unknown stack format "
+            f"{doc.data.get('format')!r}; expected {FORMAT!r}"
+        )
+    spec = validate(doc, StackSpec)
+    return Stack(directory, spec, doc, cache_bytes=cache_bytes)
+
+
+# -- writing --------------------------------------------------------------------------
+
+
+class StackWriter:
+    """Write a stack frame by frame; ``stack.yaml`` is written atomically at the end.
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile
+    >>> from flexinspect.station.lightstate import LightState
+    >>> d = tempfile.mkdtemp()
+    >>> with StackWriter(d, pixel_size_mm=0.05) as w:
+    ...     _ = w.add(np.zeros((4, 6), np.uint8), 0.0, LightState(backlight=100))
+    >>> open_stack(d).shape
+    (4, 6)
+    """
+
+    def __init__(
+        self,
+        directory: str | Path,
+        *,
+        pixel_size_mm: float,
+        black_level: float = 0.0,
+        saturation: float = 255.0,
+        start_z_mm: float | None = None,
+        z_tolerance_mm: float | None = None,
+        overwrite: bool = False,
+        frame_dir: str = "frames",
+    ) -> None:
+        self.directory = Path(directory)
+        if (self.directory / STACK_FILE).exists() and not overwrite:
+            raise InputError(
+                f"{self.directory}: a stack is already there; choose another --out or "
+                "remove it first"
+            )
+        if self.directory.exists() and not self.directory.is_dir():
+            raise InputError(f"{self.directory}: exists and is not a directory")
+        (self.directory / frame_dir).mkdir(parents=True, exist_ok=True)
+        self._frame_dir = frame_dir
+        self._header: dict[str, Any] = {
+            "format": FORMAT,
+            "pixel_size_mm": float(pixel_size_mm),
+            "black_level": float(black_level),
+            "saturation": float(saturation),
+        }
+        if start_z_mm is not None:
+            self._header["start_z_mm"] = float(start_z_mm)
+        if z_tolerance_mm is not None:
+            self._header["z_tolerance_mm"] = float(z_tolerance_mm)
+        self.frames: list[dict[str, Any]] = []
+        self._truth: dict[str, Any] | None = None
+        self._seen: set[tuple[LightState, float]] = set()
+        self.closed = False
+
+    def add(self, image: np.ndarray, z_mm: float, lights: LightState) -> str:
+        """Write one frame; returns its path relative to the stack directory.
+
+        A second frame for the same light state and z replaces nothing: it is refused.
+        """
+        key = (lights, round(float(z_mm), 9))
+        if key in self._seen:
+            raise ValueError(f"a frame for {lights.describe()} at z = {z_mm:g} mm is already in")
+        rel = f"{self._frame_dir}/{len(self.frames):04d}.png"
+        write_image(self.directory / rel, image)
+        self._seen.add(key)
+        self.frames.append({"image": rel, "z_mm": float(z_mm), "lights": lights.to_dict()})
+        return rel
+
+    def set_truth(self, truth: dict[str, Any] | None) -> None:
+        self._truth = truth
+
+    def close(self) -> Path:
+        """Write ``stack.yaml`` (temporary file, then rename) and return its path."""
+        if not self.frames:
+            raise ValueError("a stack needs at least one frame")
+        data = dict(self._header)
+        data["frames"] = self.frames
+        if self._truth is not None:
+            data["truth"] = _plain(self._truth)
+        target = self.directory / STACK_FILE
+        fd, tmp = tempfile.mkstemp(prefix=".stack-", suffix=".yaml", dir=self.directory)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            yaml.safe_dump(data, fh, sort_keys=False, default_flow_style=None)
+        os.replace(tmp, target)
+        self.closed = True
+        return target
+
+    def __enter__(self) -> StackWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None and not self.closed:
+            self.close()
+
+
+def write_stack(
+    directory: str | Path,
+    frames: Iterable[tuple[np.ndarray, float, LightState]],
+    **header: Any,
+) -> Path:
+    """Write a whole stack from ``(image, z_mm, lights)`` triples; see StackWriter."""
+    truth = header.pop("truth", None)
+    with StackWriter(directory, **header) as writer:
+        for image, z_mm, lights in frames:
+            writer.add(image, z_mm, lights)
+        writer.set_truth(truth)
+    return Path(directory) / STACK_FILE
+
+
+def _plain(value: Any) -> Any:
+    """Numpy scalars, tuples and arrays as plain YAML-safe Python data."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

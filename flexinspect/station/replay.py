@@ -1,0 +1,120 @@
+"""The replay backend: a recorded stack answers the camera.
+
+Lights and stage keep their state in memory. The stage's travel is the stack's recorded
+z range (a move beyond it is a :class:`~flexinspect.errors.TravelError`, never a clamp);
+it starts at ``start_z_mm`` when the stack gives one, else at the first frame's z. The
+camera answers ``grab()`` from the stack for the current light state and z (see
+:mod:`flexinspect.stack`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from flexinspect.errors import InputError, TravelError
+from flexinspect.stack import Stack, open_stack
+from flexinspect.station.base import Station
+from flexinspect.station.lightstate import LightState
+
+DEFAULT_LAYERS = 3
+_EPS = 1e-9
+
+
+class ReplayLights:
+    """Lights whose state lives in memory; ``n_layers`` ring layers."""
+
+    def __init__(self, n_layers: int = DEFAULT_LAYERS) -> None:
+        self._n_layers = n_layers
+        self._state = LightState()
+        self.changes = 0
+
+    @property
+    def n_layers(self) -> int:
+        return self._n_layers
+
+    @property
+    def state(self) -> LightState:
+        return self._state
+
+    def apply(self, state: LightState) -> None:
+        if state.n_layers_used > self._n_layers:
+            raise InputError(
+                f"light state {state.describe()} lights layer {state.n_layers_used}, but the "
+                f"station has {self._n_layers} LED layers"
+            )
+        if state != self._state:
+            self.changes += 1
+        self._state = state
+
+
+class ReplayStage:
+    """A z stage in memory with travel limits; counts moves and travel."""
+
+    def __init__(self, travel_mm: tuple[float, float], start_mm: float) -> None:
+        lo, hi = travel_mm
+        if not lo <= start_mm <= hi:
+            raise InputError(f"start z {start_mm:g} mm is outside the travel {lo:g} .. {hi:g} mm")
+        self._travel = (float(lo), float(hi))
+        self._z = float(start_mm)
+        self.moves = 0
+        self.travelled_mm = 0.0
+
+    @property
+    def z_mm(self) -> float:
+        return self._z
+
+    @property
+    def travel_mm(self) -> tuple[float, float]:
+        return self._travel
+
+    def move_z(self, z_mm: float) -> float:
+        lo, hi = self._travel
+        if not (lo - _EPS <= z_mm <= hi + _EPS):
+            raise TravelError(
+                f"move to z = {z_mm:g} mm refused: the stage travel is {lo:g} .. {hi:g} mm"
+            )
+        self.moves += 1
+        self.travelled_mm += abs(z_mm - self._z)
+        self._z = float(z_mm)
+        return self._z
+
+
+class ReplayCamera:
+    """A camera answering from a stack for the lights' state and the stage's z."""
+
+    def __init__(self, stack: Stack, lights: ReplayLights, stage: ReplayStage) -> None:
+        self.stack = stack
+        self.lights = lights
+        self.stage = stage
+        self.grabs = 0
+
+    def grab(self) -> np.ndarray:
+        image = self.stack.render(self.lights.state, self.stage.z_mm)
+        self.grabs += 1
+        return image
+
+
+def replay_station(stack: Stack | str | Path) -> Station:
+    """A :class:`Station` that replays ``stack`` (a :class:`Stack` or its path)."""
+    if not isinstance(stack, Stack):
+        stack = open_stack(stack)
+    lights = ReplayLights(max(DEFAULT_LAYERS, stack.n_layers))
+    lo, hi = stack.z_range
+    if not lo <= stack.start_z_mm <= hi:
+        raise InputError(
+            f"{stack.doc.where(('start_z_mm',))}: start_z_mm: {stack.start_z_mm:g} mm is "
+            f"outside the recorded z range {lo:g} .. {hi:g} mm"
+        )
+    stage = ReplayStage((lo, hi), stack.start_z_mm)
+    camera = ReplayCamera(stack, lights, stage)
+    return Station(
+        lights=lights,
+        stage=stage,
+        camera=camera,
+        pixel_size_mm=stack.pixel_size_mm,
+        name=f"replay:{stack.directory}",
+        saturation=stack.saturation,
+        meta={"stack": str(stack.directory)},
+    )

@@ -1,0 +1,45 @@
+"""Shared fixtures: paths to the repo's fixtures and to ../shared/data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURES = ROOT / "fixtures"
+TWO_HEIGHTS = FIXTURES / "stacks" / "two-heights"
+SHARED = ROOT.parent / "shared"
+PCB_SWEEP = SHARED / "data" / "pcb-focus-sweep"
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--hardware",
+        action="store_true",
+        default=False,
+        help="run tests marked 'hardware' against a real station",
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--hardware"):
+        return
+    skip = pytest.mark.skip(reason="hardware test: opt in with --hardware")
+    for item in items:
+        if "hardware" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture
+def two_heights() -> Path:
+    """The committed synthetic focus stack (tools/make_fixture_stack.py)."""
+    return TWO_HEIGHTS
+
+
+@pytest.fixture
+def pcb_sweep() -> Path:
+    """The real PCB focus sweep of ../shared/data; skipped when it is absent."""
+    if not (PCB_SWEEP / "stack.yaml").is_file():
+        pytest.skip(f"real data not present: {PCB_SWEEP} (the shared/ folder beside the repo)")
+    return PCB_SWEEP
