@@ -8,6 +8,7 @@ communication fault. An error is one line on stderr; ``--debug`` shows the trace
 from __future__ import annotations
 
 import json
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -57,8 +58,13 @@ def _lights(text: str | None) -> Any:
         raise InputError(f"--lights: {exc}") from None
 
 
+_SCALAR_LIST = re.compile(r"\[\s*([-+0-9.eE]+(?:,\s*[-+0-9.eE]+)*)\s*\]")
+
+
 def _echo_json(data: Any) -> None:
-    click.echo(json.dumps(data, indent=2))
+    """Indented JSON with lists of numbers (curve points, boxes) kept on one line."""
+    text = json.dumps(data, indent=2)
+    click.echo(_SCALAR_LIST.sub(lambda m: "[" + re.sub(r"\s+", " ", m.group(1)) + "]", text))
 
 
 @click.group(cls=FlexGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -158,15 +164,14 @@ def curve(
     if as_json:
         _echo_json(data)
         return
-    header = "z_mm".rjust(9) + "".join(n[:22].rjust(24) for n in names)
-    click.echo(header)
+    widths = [max(len(n), 22) + 2 for n in names]
+    click.echo("z_mm".rjust(9) + "".join(n.rjust(w) for n, w in zip(names, widths, strict=True)))
+    norm = {m: result.normalized(m) for m in names}
     for i, z in enumerate(result.z_mm):
-        row = f"{z:9.3f}" + "".join(
-            f"{v:14.6g} ({n:4.2f})".rjust(24)
-            for v, n in ((result.raw[m][i], result.normalized(m)[i]) for m in names)
-        )
-        click.echo(row)
-    click.echo("best z:" + "".join(f"{result.best_z(m):.3f}".rjust(24) for m in names))
+        cells = (f"{result.raw[m][i]:.6g} ({norm[m][i]:4.2f})" for m in names)
+        click.echo(f"{z:9.3f}" + "".join(c.rjust(w) for c, w in zip(cells, widths, strict=True)))
+    best = (f"{result.best_z(m):.3f}" for m in names)
+    click.echo("best z:".ljust(9) + "".join(b.rjust(w) for b, w in zip(best, widths, strict=True)))
     if plot is not None:
         click.echo(f"plot written to {plot}")
 

@@ -156,14 +156,14 @@ def plot_curve(curve: Curve, out: str | Path, *, title: str = "") -> Path:
 
 
 def default_steps(stack: Stack, lights: LightState) -> tuple[float, float]:
-    """(coarse, fine) hopping distances for a recorded stack: the fine step is the
-    recorded z spacing (finer steps would replay the same frames), the coarse step
-    twice that."""
+    """(coarse, fine) hopping distances for a recorded stack: both the recorded z
+    spacing. A finer step would replay the same frames; a coarser one can step over a
+    peak narrower than the spacing (the real PCB sweep's peaks are one frame wide)."""
     spacing = stack.z_spacing(lights)
     if spacing is None or spacing <= 0:
         zs = sorted({f.z_mm for f in stack.frames})
         spacing = float(np.median(np.diff(zs))) if len(zs) > 1 else 1.0
-    return 2 * spacing, spacing
+    return spacing, spacing
 
 
 def focus_stack(

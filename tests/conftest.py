@@ -37,7 +37,7 @@ def two_heights() -> Path:
     return TWO_HEIGHTS
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def pcb_sweep() -> Path:
     """The real PCB focus sweep of ../shared/data; skipped when it is absent."""
     if not (PCB_SWEEP / "stack.yaml").is_file():

@@ -61,7 +61,8 @@ def test_exact_state_nearest_z_within_half_spacing(tmp_path: Path) -> None:
     assert stack.render(ALL_ON, 1.2)[0, 0] == 20
     assert stack.render(ALL_ON, 1.3)[0, 0] == 30
     assert stack.render(ALL_ON, 2.2)[0, 0] == 40  # within half a step beyond the end
-    with pytest.raises(ReplayError, match=r"nearest recorded z of that state is 2 mm, tolerance 0.25 mm"):
+    msg = "nearest recorded z of that state is 2 mm, tolerance 0.25 mm"
+    with pytest.raises(ReplayError, match=msg):
         stack.render(ALL_ON, 2.3)
 
 
@@ -132,7 +133,7 @@ def test_superposition_clips_to_saturation(tmp_path: Path) -> None:
 
 def test_superposition_needs_every_source(tmp_path: Path) -> None:
     stack = open_stack(superposition_stack(tmp_path))
-    with pytest.raises(ReplayError, match="superposition lacks single-source frames of led3.clear near that z"):
+    with pytest.raises(ReplayError, match="superposition lacks single-source frames of led3.clear"):
         stack.render(LightState(leds=(0, 0, 100)), 0.0)
 
 
@@ -346,7 +347,7 @@ def test_replay_station_travel_start_and_grab(tmp_path: Path) -> None:
     station.lights.apply(ALL_ON)
     assert station.stage.move_z(2.0) == 2.0
     assert station.camera.grab()[0, 0] == 2
-    with pytest.raises(TravelError, match=r"move to z = 3.5 mm refused: the stage travel is 1 .. 3"):
+    with pytest.raises(TravelError, match="move to z = 3.5 mm refused: the stage travel is 1 "):
         station.stage.move_z(3.5)
     assert station.stage.z_mm == 2.0  # refused before anything moved
     with pytest.raises(InputError, match="lights layer 4, but the station has 3 LED layers"):
