@@ -19,8 +19,18 @@ $(STAMP_TEST): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@ $(STAMP_RUN)
 
+DEMO_STACK := fixtures/stacks/two-heights
+
 demo: $(STAMP_RUN)
-	$(BIN)/python tools/demo.py
+	@mkdir -p out
+	@echo "== focus curve of the low region (board) of $(DEMO_STACK), every measure"
+	$(BIN)/flexinspect curve $(DEMO_STACK) --roi 0,0,64,96 --measure all --plot out/curve-board.png
+	@echo "== autofocus on each region, the paper's hill climbing and the default search"
+	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 0,0,64,96 --search hill_climb
+	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 0,0,64,96
+	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 64,0,64,96 --start 4
+	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 64,0,64,96 --json > out/focus-chip-top.json
+	@echo "wrote out/curve-board.png and out/focus-chip-top.json"
 
 test: $(STAMP_TEST)
 	$(BIN)/ruff check .
