@@ -18,17 +18,15 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from flexinspect.stack import StackWriter
+from flexinspect.station.lightstate import LightState
 
-from flexinspect.station.lightstate import LightState  # noqa: E402
-from flexinspect.stack import StackWriter  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 WIDTH, HEIGHT = 128, 96
 SPLIT = 64  # first column of the high region
