@@ -31,6 +31,8 @@ demo: $(STAMP_RUN)
 	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 64,0,64,96 --start 4
 	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 64,0,64,96 --json > out/focus-chip-top.json
 	@echo "wrote out/curve-board.png and out/focus-chip-top.json"
+	@echo "== the simulated station: the paper's Fig. 11 scene under each light source"
+	$(BIN)/python tools/contact_sheet.py fixtures/scenes/paper-fig11.yaml --out out
 
 test: $(STAMP_TEST)
 	$(BIN)/ruff check .

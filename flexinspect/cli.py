@@ -177,13 +177,26 @@ def curve(
 
 
 @main.command()
-@click.argument("what", type=click.Choice(["stack"]))
+@click.argument("what", type=click.Choice(["stack", "scene"]))
 def schema(what: str) -> None:
     """Print the JSON Schema of a file format."""
-    from flexinspect.stack import stack_json_schema
+    if what == "stack":
+        from flexinspect.stack import stack_json_schema
 
-    schemas = {"stack": stack_json_schema}
-    _echo_json(schemas[what]())
+        _echo_json(stack_json_schema())
+    else:
+        from flexinspect.sim.scene import scene_json_schema
+
+        _echo_json(scene_json_schema())
+
+
+def _register() -> None:
+    from flexinspect.sim.commands import simulate_command
+
+    main.add_command(simulate_command)
+
+
+_register()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,505 @@
+"""Part geometry: height map, surface normals and material per pixel.
+
+Each package kind of :mod:`flexinspect.sim.parts` is built from a few primitives in the
+part's local (u, v) coordinates (mm). A primitive gives, for points (u, v), whether it
+covers them, its top-surface height there and the height's analytic gradient; a part is
+the upper envelope of its primitives (a z-buffer), and the scene is the upper envelope of
+its parts over the stage plane (height 0). All of it is vectorised over pixels.
+
+Projection: orthographic, one pixel = ``pixel_size_mm`` on the object side at every
+height. The parts here are at most 5.4 mm tall under a working distance of about 150 mm,
+so a true pinhole would scale a part's top by at most 1 / (1 - 5.4/150) = 1.037 about the
+optical axis; the leads, which are what is measured, lie within 0.2 mm of the stage
+plane, where the difference is below 0.2 %. The view *directions* used for shading do
+come from the pinhole (see :mod:`flexinspect.sim.render`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexinspect.sim.parts import CanFamily, ChipFamily, Family, GullWingFamily
+from flexinspect.sim.scene import (
+    BentLead,
+    CameraModel,
+    Defect,
+    LeadWidth,
+    MissingLead,
+    PartPlacement,
+)
+
+_MAX_SLOPE = 6.0  # tan of the steepest facet the profiles produce (80.5 degrees)
+
+Eval = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # mask, h, dh/du, dh/dv
+
+
+def _round_profile(e: np.ndarray, top: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Height and d(height)/d(e) of a top surface rounded with ``radius`` at its edge.
+
+    ``e`` is the distance inward from the edge; beyond ``radius`` the surface is flat
+    at ``top``; at the edge it has fallen by ``radius`` (a quarter circle).
+    """
+    h = np.full(e.shape, top, dtype=np.float32)
+    slope = np.zeros(e.shape, dtype=np.float32)
+    if radius <= 0:
+        return h, slope
+    zone = e < radius
+    q = (radius - e[zone]).astype(np.float32)
+    root = np.sqrt(np.maximum(radius * radius - q * q, 0.0)).astype(np.float32)
+    h[zone] = top - radius + root
+    slope[zone] = np.minimum(q / np.maximum(root, 1e-6), _MAX_SLOPE)
+    return h, slope
+
+
+@dataclass(frozen=True)
+class RoundedBox:
+    """A flat-topped block with rounded top edges and optionally chamfered corners."""
+
+    u0: float
+    u1: float
+    v0: float
+    v1: float
+    top: float
+    radius: float
+    material: str
+    chamfer: float = 0.0
+    corners: tuple[str, ...] = ()
+
+    def evaluate(self, u: np.ndarray, v: np.ndarray) -> Eval:
+        planes = [
+            (1.0, 0.0, u - self.u0),
+            (-1.0, 0.0, self.u1 - u),
+            (0.0, 1.0, v - self.v0),
+            (0.0, -1.0, self.v1 - v),
+        ]
+        r2 = 1 / math.sqrt(2)
+        for corner in self.corners if self.chamfer > 0 else ():
+            su = 1.0 if corner[0] == "+" else -1.0
+            sv = 1.0 if corner[1] == "+" else -1.0
+            cu = self.u1 if su > 0 else self.u0
+            cv = self.v1 if sv > 0 else self.v0
+            nu, nv = -su * r2, -sv * r2
+            pu, pv = cu - su * self.chamfer, cv
+            planes.append((nu, nv, nu * (u - pu) + nv * (v - pv)))
+        dist = np.stack([p[2] for p in planes])
+        nearest = np.argmin(dist, axis=0)
+        e = np.take_along_axis(dist, nearest[None], axis=0)[0]
+        mask = e >= 0
+        h, slope = _round_profile(np.maximum(e, 0), self.top, self.radius)
+        nus = np.array([p[0] for p in planes], dtype=np.float32)[nearest]
+        nvs = np.array([p[1] for p in planes], dtype=np.float32)[nearest]
+        return mask, h, slope * nus, slope * nvs
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A round can with a rounded top edge and an optional vent cross on its top."""
+
+    cu: float
+    cv: float
+    radius: float
+    top: float
+    edge_radius: float
+    material: str
+    vent_width: float = 0.0
+    vent_depth: float = 0.0
+
+    def evaluate(self, u: np.ndarray, v: np.ndarray) -> Eval:
+        du, dv = u - self.cu, v - self.cv
+        rho = np.hypot(du, dv)
+        e = self.radius - rho
+        mask = e >= 0
+        h, slope = _round_profile(np.maximum(e, 0), self.top, self.edge_radius)
+        inv = 1.0 / np.maximum(rho, 1e-6)
+        hu = (-slope * du * inv).astype(np.float32)
+        hv = (-slope * dv * inv).astype(np.float32)
+        if self.vent_width > 0 and self.vent_depth > 0:
+            half = self.vent_width / 2
+            groove = ((np.abs(du) < half) | (np.abs(dv) < half)) & (e > self.edge_radius + half)
+            h = np.where(groove, h - self.vent_depth, h).astype(np.float32)
+        return mask, h, hu, hv
+
+
+@dataclass(frozen=True)
+class GullWingLead:
+    """One gull-wing lead leaving the body side at ``|v| = edge`` on side ``sign``."""
+
+    sign: float  # +1: the +v row, -1: the -v row
+    u_center: float
+    width: float
+    edge: float
+    reach: float
+    shoulder_height: float
+    foot_height: float
+    shoulder: float
+    bend: float
+    material: str
+    offset: float = 0.0  # lateral offset of the tip (a bent lead)
+
+    def evaluate(self, u: np.ndarray, v: np.ndarray) -> Eval:
+        s = self.sign * v - self.edge
+        frac = np.clip(s / self.reach, 0.0, 1.0)
+        t = u - self.u_center - self.offset * frac
+        mask = (s >= -0.05) & (s <= self.reach) & (np.abs(t) <= self.width / 2)
+        x = np.clip((s - self.shoulder) / self.bend, 0.0, 1.0)
+        drop = self.shoulder_height - self.foot_height
+        h = (self.shoulder_height - drop * (3 * x * x - 2 * x**3)).astype(np.float32)
+        dhds = (-drop * (6 * x - 6 * x * x) / self.bend).astype(np.float32)
+        # d(h)/du through the bend's offset is zero: h depends on s only.
+        return mask, h, np.zeros_like(h), (self.sign * dhds).astype(np.float32)
+
+
+Primitive = RoundedBox | Cylinder | GullWingLead
+
+
+@dataclass(frozen=True)
+class Lead:
+    """One lead (or terminal) of a part, in local mm."""
+
+    index: int
+    side: str  # "-v", "+v", "-u" or "+u"
+    center_uv: tuple[float, float]
+    width_mm: float
+    length_mm: float
+    present: bool = True
+
+
+@dataclass
+class PartGeometry:
+    """A part's primitives in local (u, v) mm and what the truth reports of it."""
+
+    family: str
+    kind: str
+    primitives: list[Primitive]
+    leads: list[Lead]
+    pitch_mm: float
+    top_mm: float
+    lead_plane_mm: float
+    focus: str
+    half_extents: tuple[float, float]
+    meta: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def focus_height_mm(self) -> float:
+        """Height above the part's seat of the surface the part is focused on."""
+        return self.lead_plane_mm if self.focus == "leads" else self.top_mm
+
+
+def lead_count(family: Family) -> int:
+    """Nominal number of leads (terminals) of a family."""
+    if isinstance(family, GullWingFamily):
+        return 2 * family.leads.per_side
+    return 2
+
+
+def envelope_half_extents(family: Family, defects: Sequence[Defect] = ()) -> tuple[float, float]:
+    """Half length and half width (u, v) of the rectangle holding the part and its leads."""
+    if isinstance(family, GullWingFamily):
+        ld = family.leads
+        n = ld.per_side
+        row = ld.pitch_mm * (n - 1) / 2 + ld.width_mm / 2
+        extra = 0.0
+        for d in defects:
+            if isinstance(d, BentLead):
+                extra = max(extra, abs(d.offset_mm))
+            elif isinstance(d, LeadWidth):
+                extra = max(extra, (d.width_mm - ld.width_mm) / 2)
+        return max(family.body.length_mm / 2, row + extra), ld.span_mm / 2
+    if isinstance(family, ChipFamily):
+        wide = max(
+            [family.body.width_mm / 2]
+            + [d.width_mm / 2 for d in defects if isinstance(d, LeadWidth)]
+        )
+        return family.body.length_mm / 2, wide
+    half = family.base.size_mm / 2
+    return half + family.terminals.protrusion_mm, half
+
+
+def build_part(name: str, family: Family, defects: Sequence[Defect] = ()) -> PartGeometry:
+    """The primitives and leads of one part of ``family`` with its lead defects."""
+    missing = {d.lead for d in defects if isinstance(d, MissingLead)}
+    widths = {d.lead: d.width_mm for d in defects if isinstance(d, LeadWidth)}
+    bends = {d.lead: d.offset_mm for d in defects if isinstance(d, BentLead)}
+    half = envelope_half_extents(family, defects)
+    if isinstance(family, GullWingFamily):
+        return _gull_wing(name, family, missing, widths, bends, half)
+    if isinstance(family, ChipFamily):
+        return _chip(name, family, missing, widths, half)
+    return _can(name, family, missing, widths, half)
+
+
+def _gull_wing(
+    name: str,
+    fam: GullWingFamily,
+    missing: set[int],
+    widths: dict[int, float],
+    bends: dict[int, float],
+    half: tuple[float, float],
+) -> PartGeometry:
+    b, ld = fam.body, fam.leads
+    prims: list[Primitive] = [
+        RoundedBox(
+            -b.length_mm / 2,
+            b.length_mm / 2,
+            -b.width_mm / 2,
+            b.width_mm / 2,
+            b.height_mm,
+            b.bevel_mm,
+            b.material,
+        )
+    ]
+    n = ld.per_side
+    reach = (ld.span_mm - b.width_mm) / 2
+    leads = []
+    for k in range(2 * n):
+        index = k + 1
+        if k < n:  # -v row, pin 1 at -u
+            sign, u_c = -1.0, (k - (n - 1) / 2) * ld.pitch_mm
+        else:  # +v row, from +u back to -u
+            sign, u_c = 1.0, ((n - 1) / 2 - (k - n)) * ld.pitch_mm
+        width = widths.get(index, ld.width_mm)
+        offset = bends.get(index, 0.0)
+        present = index not in missing
+        if present:
+            prims.append(
+                GullWingLead(
+                    sign=sign,
+                    u_center=u_c,
+                    width=width,
+                    edge=b.width_mm / 2,
+                    reach=reach,
+                    shoulder_height=ld.shoulder_height_mm,
+                    foot_height=ld.thickness_mm,
+                    shoulder=ld.shoulder_mm,
+                    bend=ld.bend_mm,
+                    material=ld.material,
+                    offset=offset,
+                )
+            )
+        leads.append(
+            Lead(
+                index=index,
+                side="+v" if sign > 0 else "-v",
+                center_uv=(u_c + offset / 2, sign * (b.width_mm / 2 + reach / 2)),
+                width_mm=width,
+                length_mm=reach,
+                present=present,
+            )
+        )
+    return PartGeometry(
+        family=name,
+        kind=fam.kind,
+        primitives=prims,
+        leads=leads,
+        pitch_mm=ld.pitch_mm,
+        top_mm=b.height_mm,
+        lead_plane_mm=ld.thickness_mm,
+        focus=fam.focus,
+        half_extents=half,
+    )
+
+
+_TERMINAL_RISE = 0.02  # metallisation above the chip body's top, mm
+
+
+def _chip(
+    name: str,
+    fam: ChipFamily,
+    missing: set[int],
+    widths: dict[int, float],
+    half: tuple[float, float],
+) -> PartGeometry:
+    b, t = fam.body, fam.terminals
+    hl, hw = b.length_mm / 2, b.width_mm / 2
+    prims: list[Primitive] = [
+        RoundedBox(-hl, hl, -hw, hw, b.height_mm, b.edge_radius_mm, b.material)
+    ]
+    top = b.height_mm + _TERMINAL_RISE
+    leads = []
+    for index, sign in ((1, -1.0), (2, 1.0)):
+        w = widths.get(index, b.width_mm)
+        inner = sign * (hl - t.length_mm)
+        u0, u1 = sorted((inner, sign * hl))
+        present = index not in missing
+        if present:
+            prims.append(
+                RoundedBox(u0, u1, -w / 2, w / 2, top, max(b.edge_radius_mm, 0.1), t.material)
+            )
+        leads.append(
+            Lead(
+                index=index,
+                side="+u" if sign > 0 else "-u",
+                center_uv=((u0 + u1) / 2, 0.0),
+                width_mm=w,
+                length_mm=t.length_mm,
+                present=present,
+            )
+        )
+    return PartGeometry(
+        family=name,
+        kind=fam.kind,
+        primitives=prims,
+        leads=leads,
+        pitch_mm=b.length_mm - t.length_mm,
+        top_mm=top,
+        lead_plane_mm=top,
+        focus=fam.focus,
+        half_extents=half,
+    )
+
+
+def _can(
+    name: str,
+    fam: CanFamily,
+    missing: set[int],
+    widths: dict[int, float],
+    half: tuple[float, float],
+) -> PartGeometry:
+    base, can, term = fam.base, fam.can, fam.terminals
+    hs = base.size_mm / 2
+    prims: list[Primitive] = [
+        RoundedBox(
+            -hs,
+            hs,
+            -hs,
+            hs,
+            base.height_mm,
+            0.1,
+            base.material,
+            chamfer=base.chamfer_mm,
+            corners=tuple(base.chamfered_corners),
+        ),
+        Cylinder(
+            0.0,
+            0.0,
+            can.diameter_mm / 2,
+            can.top_mm,
+            can.edge_radius_mm,
+            can.material,
+            vent_width=can.vent_width_mm,
+            vent_depth=can.vent_depth_mm,
+        ),
+    ]
+    leads = []
+    for index, sign in ((1, -1.0), (2, 1.0)):
+        w = widths.get(index, term.width_mm)
+        u0, u1 = sorted((sign * (hs - 1.0), sign * (hs + term.protrusion_mm)))
+        present = index not in missing
+        if present:
+            prims.append(RoundedBox(u0, u1, -w / 2, w / 2, term.thickness_mm, 0.03, term.material))
+        leads.append(
+            Lead(
+                index=index,
+                side="+u" if sign > 0 else "-u",
+                center_uv=(sign * (hs + term.protrusion_mm / 2), 0.0),
+                width_mm=w,
+                length_mm=term.protrusion_mm,
+                present=present,
+            )
+        )
+    return PartGeometry(
+        family=name,
+        kind=fam.kind,
+        primitives=prims,
+        leads=leads,
+        pitch_mm=base.size_mm + term.protrusion_mm,
+        top_mm=can.top_mm,
+        lead_plane_mm=term.thickness_mm,
+        focus=fam.focus,
+        half_extents=half,
+    )
+
+
+# -- rasterisation ----------------------------------------------------------------------
+
+
+@dataclass
+class SceneRasters:
+    """Per-pixel geometry of a scene: everything the renderer shades."""
+
+    height: np.ndarray  # float32 (rows, cols), mm above the stage surface
+    normal: np.ndarray  # float32 (3, rows, cols), unit normals (x, y, z)
+    material: np.ndarray  # uint8 (rows, cols), index into ``materials``
+    label: np.ndarray  # int16 (rows, cols), 0 = stage, k + 1 = part k
+    materials: list[str]
+    x_mm: np.ndarray  # float32 (cols,), stage x of each column's centre
+    y_mm: np.ndarray  # float32 (rows,), stage y of each row's centre
+
+
+def pixel_axes(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    """Stage x of each column centre and stage y of each row centre (rows grow with -y)."""
+    w, h = camera.image_size
+    p = camera.pixel_size_mm
+    cx, cy = camera.center_mm
+    x = cx + (np.arange(w, dtype=np.float64) - (w - 1) / 2) * p
+    y = cy - (np.arange(h, dtype=np.float64) - (h - 1) / 2) * p
+    return x.astype(np.float32), y.astype(np.float32)
+
+
+def stage_to_pixel(camera: CameraModel, x_mm: float, y_mm: float) -> tuple[float, float]:
+    """(column, row) of a stage point, in pixels (pixel centres at integers)."""
+    w, h = camera.image_size
+    p = camera.pixel_size_mm
+    cx, cy = camera.center_mm
+    return (x_mm - cx) / p + (w - 1) / 2, -(y_mm - cy) / p + (h - 1) / 2
+
+
+def rasterize(
+    camera: CameraModel,
+    stage_material: str,
+    placements: Sequence[PartPlacement],
+    parts: Sequence[PartGeometry],
+) -> SceneRasters:
+    """Height, normals, material and part label per pixel of the whole field."""
+    w, h = camera.image_size
+    xs, ys = pixel_axes(camera)
+    materials = [stage_material]
+    height = np.zeros((h, w), np.float32)
+    gx = np.zeros((h, w), np.float32)
+    gy = np.zeros((h, w), np.float32)
+    material = np.zeros((h, w), np.uint8)
+    label = np.zeros((h, w), np.int16)
+    p = camera.pixel_size_mm
+    for k, (place, geom) in enumerate(zip(placements, parts, strict=True)):
+        x0, y0, rot = place.pose
+        c, s = math.cos(math.radians(rot)), math.sin(math.radians(rot))
+        reach = math.hypot(*geom.half_extents) + 2 * p
+        c0, r0 = stage_to_pixel(camera, x0 - reach, y0 + reach)
+        c1, r1 = stage_to_pixel(camera, x0 + reach, y0 - reach)
+        cs = slice(max(math.floor(c0), 0), min(math.ceil(c1) + 1, w))
+        rs = slice(max(math.floor(r0), 0), min(math.ceil(r1) + 1, h))
+        if cs.start >= cs.stop or rs.start >= rs.stop:
+            continue
+        dx = (xs[cs] - x0)[None, :]
+        dy = (ys[rs] - y0)[:, None]
+        u = (c * dx + s * dy).astype(np.float32)
+        v = (-s * dx + c * dy).astype(np.float32)
+        ph = np.full(u.shape, -np.inf, np.float32)
+        phu = np.zeros(u.shape, np.float32)
+        phv = np.zeros(u.shape, np.float32)
+        pm = np.zeros(u.shape, np.uint8)
+        for prim in geom.primitives:
+            if prim.material not in materials:
+                materials.append(prim.material)
+            mi = materials.index(prim.material)
+            mask, ht, hu, hv = prim.evaluate(u, v)
+            take = mask & (ht > ph)
+            ph[take] = ht[take]
+            phu[take] = hu[take]
+            phv[take] = hv[take]
+            pm[take] = mi
+        covered = np.isfinite(ph)
+        ph_abs = np.where(covered, ph + place.z_offset_mm, 0.0)
+        win = covered & (ph_abs > height[rs, cs])
+        height[rs, cs][win] = ph_abs[win]
+        gx[rs, cs][win] = (phu * c - phv * s)[win]
+        gy[rs, cs][win] = (phu * s + phv * c)[win]
+        material[rs, cs][win] = pm[win]
+        label[rs, cs][win] = k + 1
+    norm = np.sqrt(gx * gx + gy * gy + 1.0)
+    normal = np.stack([-gx / norm, -gy / norm, 1.0 / norm]).astype(np.float32)
+    return SceneRasters(height, normal, material, label, materials, xs, ys)

@@ -1,0 +1,268 @@
+"""The renderer: one radiance image per basis source, defocused per z, composed per state.
+
+Light transport is linear, so the renderer shades each *basis source* once (backlight;
+LED layer k clear; layer k diffused; projector: the names of
+:func:`flexinspect.station.lightstate.basis_sources`) at level 100 %, defocuses it for
+the z asked (per height layer, :mod:`flexinspect.sim.defocus`), caches the result, and
+composes any light state as ``sum_i w_i * basis_i`` with the weights of
+:meth:`LightState.source_weights`. The sensor (noise, black level, quantisation,
+saturation) comes after, in :class:`flexinspect.sim.sensor.Sensor`.
+
+Shading (eq. 1-10, :mod:`flexinspect.sim.optics`): the pixels of parts are shaded at full
+resolution; the flat stage plate, whose irradiance varies slowly, on a grid 8 times
+coarser, resized back. View directions are those of a pinhole at the camera's working
+distance above the optical axis; positions project orthographically (see
+:mod:`flexinspect.sim.geometry`). The lights are fixed to the station frame and the
+lens's view directions are taken at the nominal working distance, so the radiance does
+not depend on z; only the defocus does. Not modelled: shadows, inter-reflections, the
+change of magnification with z.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from flexinspect.sim.defocus import blur_sigma_px, defocus, focal_height, height_layers
+from flexinspect.sim.geometry import PartGeometry, SceneRasters, build_part, rasterize
+from flexinspect.sim.optics import ring_sources, shade
+from flexinspect.sim.scene import Scene
+from flexinspect.station.lightstate import BACKLIGHT, PROJECTOR, LightState, basis_sources
+
+_COARSE = 8
+_DEFAULT_CACHE_BYTES = 512 * 2**20
+
+
+@dataclass(frozen=True)
+class _MaterialTable:
+    k_diff: np.ndarray
+    k_spec: np.ndarray
+    k_g: np.ndarray
+
+
+class SceneRenderer:
+    """Radiance images of a scene's basis sources, defocused for a z and cached.
+
+    Parameters
+    ----------
+    scene : Scene
+        A scene checked by :func:`flexinspect.sim.scene.check_scene`.
+    cache_bytes : int
+        Bound of the LRU cache of defocused basis images (per source and z).
+    """
+
+    def __init__(self, scene: Scene, *, cache_bytes: int = _DEFAULT_CACHE_BYTES) -> None:
+        self.scene = scene
+        self.library = scene.library()
+        self.sources = basis_sources(len(scene.illumination.layers))
+        self.parts: list[PartGeometry] = [
+            build_part(p.family, self.library.families[p.family], p.defects) for p in scene.parts
+        ]
+        self.rasters: SceneRasters = rasterize(
+            scene.camera, scene.stage.material, scene.parts, self.parts
+        )
+        self.layers = height_layers(self.rasters.height, scene.camera.defocus_layer_mm)
+        self._radiance: dict[str, np.ndarray] = {}
+        self._cache: OrderedDict[tuple[str, float], np.ndarray] = OrderedDict()
+        self._cache_bytes = 0
+        self.cache_limit = int(cache_bytes)
+        self._table = self._materials()
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, cols) of the images."""
+        w, h = self.scene.camera.image_size
+        return h, w
+
+    # -- shading ----------------------------------------------------------------------
+
+    def _materials(self) -> _MaterialTable:
+        mats = [self.library.materials[name] for name in self.rasters.materials]
+        return _MaterialTable(
+            np.array([m.k_diff for m in mats], np.float32),
+            np.array([m.k_spec for m in mats], np.float32),
+            np.array([m.k_g for m in mats], np.float32),
+        )
+
+    def _view(
+        self, x: np.ndarray, y: np.ndarray, z: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        cam = self.scene.camera
+        cx, cy = cam.center_mm
+        dx = np.float32(cx) - x
+        dy = np.float32(cy) - y
+        dz = np.float32(cam.working_distance_mm) - z
+        inv = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+        return dx * inv, dy * inv, dz * inv
+
+    def radiance(self, source: str) -> np.ndarray:
+        """The in-focus radiance image of ``source`` at level 100 % (float32, read-only)."""
+        if source not in self.sources:
+            raise KeyError(f"unknown source {source!r} (sources: {', '.join(self.sources)})")
+        img = self._radiance.get(source)
+        if img is None:
+            img = self._shade_source(source)
+            img.setflags(write=False)
+            self._radiance[source] = img
+        return img
+
+    def _shade_source(self, source: str) -> np.ndarray:
+        if source == BACKLIGHT:
+            return self._backlight()
+        if source == PROJECTOR:
+            return self._projector()
+        k = int(source.split(".")[0].removeprefix("led"))
+        diffused = source.endswith(".diffused")
+        layer = self.scene.illumination.layers[k - 1]
+        sources = ring_sources(layer, diffused=diffused, center=self.scene.camera.center_mm)
+        r = self.rasters
+        t = self._table
+        out = np.empty(self.shape, np.float32)
+        # The stage plate: flat, on a coarse grid.
+        gx, gy = self._coarse_axes()
+        X, Y = np.meshgrid(gx, gy)
+        Z = np.zeros_like(X)
+        one, zero = np.ones_like(X), np.zeros_like(X)
+        m0 = 0  # the stage material is index 0
+        coarse = shade(
+            (X, Y, Z),
+            (zero, zero, one),
+            self._view(X, Y, Z),
+            float(t.k_diff[m0]),
+            float(t.k_spec[m0]),
+            float(t.k_g[m0]),
+            sources,
+        )
+        rows, cols = self.shape
+        out[:] = cv2.resize(coarse, (cols, rows), interpolation=cv2.INTER_LINEAR)
+        # The parts: every covered pixel.
+        rr, cc = np.nonzero(r.label)
+        if len(rr):
+            px = r.x_mm[cc]
+            py = r.y_mm[rr]
+            pz = r.height[rr, cc]
+            n = (r.normal[0, rr, cc], r.normal[1, rr, cc], r.normal[2, rr, cc])
+            mi = r.material[rr, cc]
+            out[rr, cc] = shade(
+                (px, py, pz),
+                n,
+                self._view(px, py, pz),
+                t.k_diff[mi],
+                t.k_spec[mi],
+                t.k_g[mi],
+                sources,
+            )
+        return out
+
+    def _coarse_axes(self) -> tuple[np.ndarray, np.ndarray]:
+        # Sample where cv2.resize (INTER_LINEAR, half-pixel centres) will read them back.
+        rows, cols = self.shape
+        gw, gh = math.ceil(cols / _COARSE), math.ceil(rows / _COARSE)
+        jc = (np.arange(gw) + 0.5) * (cols / gw) - 0.5
+        jr = (np.arange(gh) + 0.5) * (rows / gh) - 0.5
+        r = self.rasters
+        p = self.scene.camera.pixel_size_mm
+        x = r.x_mm[0] + jc * p
+        y = r.y_mm[0] - jr * p
+        return x.astype(np.float32), y.astype(np.float32)
+
+    def _backlight(self) -> np.ndarray:
+        """The stage is translucent and lit from below; parts are opaque silhouettes."""
+        bl = self.scene.illumination.backlight
+        cam = self.scene.camera
+        r = self.rasters
+        x0, x1, y0, y1 = cam.field_mm
+        half_diag = math.hypot(x1 - x0, y1 - y0) / 2
+        cx, cy = cam.center_mm
+        rho2 = ((r.x_mm[None, :] - cx) ** 2 + (r.y_mm[:, None] - cy) ** 2) / half_diag**2
+        img = bl.radiance * (1.0 - bl.falloff * rho2)
+        return np.where(r.label == 0, img, 0.0).astype(np.float32)
+
+    def _projector(self) -> np.ndarray:
+        """A random binary texture projected along ``angle_deg`` from the vertical.
+
+        The texture is fixed to the projector, so a surface at height h sees it shifted
+        by h tan(angle) along x (the parallax that lets the texture follow the surface).
+        """
+        pr = self.scene.illumination.projector
+        r = self.rasters
+        t = self._table
+        rng = np.random.default_rng(pr.seed)
+        x0, x1, y0, y1 = self.scene.camera.field_mm
+        tan = math.tan(math.radians(pr.angle_deg))
+        top = float(r.height.max())
+        nx = math.ceil((x1 - x0 + top * tan) / pr.period_mm) + 2
+        ny = math.ceil((y1 - y0) / pr.period_mm) + 2
+        cells = (rng.random((ny, nx)) < pr.fill).astype(np.float32)
+        xs = r.x_mm[None, :] - r.height * tan - (x0 - top * tan)
+        ys = np.broadcast_to(r.y_mm[:, None] - y0, r.height.shape)
+        ix = np.clip((xs / pr.period_mm).astype(np.int32), 0, nx - 1)
+        iy = np.clip((ys / pr.period_mm).astype(np.int32), 0, ny - 1)
+        pattern = cells[iy, ix]
+        ang = math.radians(pr.angle_deg)
+        light = (
+            np.full(r.height.shape, -math.sin(ang), np.float32),
+            np.zeros(r.height.shape, np.float32),
+            np.full(r.height.shape, math.cos(ang), np.float32),
+        )
+        X = np.broadcast_to(r.x_mm[None, :], r.height.shape)
+        Y = np.broadcast_to(r.y_mm[:, None], r.height.shape)
+        from flexinspect.sim.optics import reflectance
+
+        refl = reflectance(
+            (r.normal[0], r.normal[1], r.normal[2]),
+            light,
+            self._view(X, Y, r.height),
+            t.k_diff[r.material],
+            t.k_spec[r.material],
+            t.k_g[r.material],
+        )
+        return (pr.irradiance * pattern * refl).astype(np.float32)
+
+    # -- defocus and cache ------------------------------------------------------------
+
+    def sigmas(self, z_mm: float) -> list[float]:
+        """Blur sigma (pixels) of each height layer with the z stage at ``z_mm``."""
+        cam = self.scene.camera
+        f = focal_height(cam, z_mm)
+        return [blur_sigma_px(cam, f, layer.height_mm) for layer in self.layers]
+
+    def basis(self, source: str, z_mm: float) -> np.ndarray:
+        """The defocused radiance image of ``source`` at 100 % with the stage at ``z_mm``."""
+        key = (source, round(float(z_mm), 6))
+        img = self._cache.get(key)
+        if img is not None:
+            self._cache.move_to_end(key)
+            return img
+        img = defocus(self.radiance(source), self.layers, self.sigmas(z_mm))
+        img.setflags(write=False)
+        self._cache[key] = img
+        self._cache_bytes += img.nbytes
+        while self._cache_bytes > self.cache_limit and len(self._cache) > 1:
+            _, old = self._cache.popitem(last=False)
+            self._cache_bytes -= old.nbytes
+        return img
+
+    def compose(self, state: LightState, z_mm: float) -> np.ndarray:
+        """Noise-free radiance under ``state`` at ``z_mm``: ``sum_i w_i basis_i``."""
+        weights = state.source_weights()
+        out: np.ndarray | None = None
+        for name, w in weights.items():
+            if name not in self.sources:
+                raise KeyError(f"the scene has no source {name!r}")
+            b = self.basis(name, z_mm)
+            out = cv2.multiply(b, w) if out is None else cv2.scaleAdd(b, w, out)
+        if out is None:
+            return np.zeros(self.shape, np.float32)
+        return out
+
+    def focus_z(self, part_index: int) -> float:
+        """Stage z at which part ``part_index``'s focus surface is in focus (see truth)."""
+        geom = self.parts[part_index]
+        place = self.scene.parts[part_index]
+        height = geom.focus_height_mm + place.z_offset_mm
+        return height - self.scene.camera.focal_height_at_zero_mm

@@ -1,0 +1,184 @@
+"""The simulated station backend: lights and stage in memory, a rendering camera.
+
+Like ophyd's simulated devices, these have exactly the interface of the real ones
+(:mod:`flexinspect.station.base`), with seeded randomness. The camera renders the current
+light state at the current z from the scene (:mod:`flexinspect.sim.render`); the basis
+images are cached per z, so a grab costs a weighted sum, the noise and the quantisation.
+
+Examples
+--------
+>>> from flexinspect.sim.scene import parse_scene
+>>> scene, _ = parse_scene('''
+... camera: {image_size: [64, 48], pixel_size_mm: 0.1}
+... parts: [{family: chip-1206}]
+... ''')
+>>> station = SimulatedStation.from_scene(scene)
+>>> station.lights.apply(LightState.backlight_only())
+>>> station.stage.move_z(0.55)
+0.55
+>>> frame = station.camera.grab()
+>>> frame.shape, frame.dtype.name
+((48, 64), 'uint8')
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flexinspect.errors import InputError, TravelError
+from flexinspect.sim.render import SceneRenderer
+from flexinspect.sim.scene import Scene, StageModel, load_scene
+from flexinspect.sim.sensor import Sensor
+from flexinspect.sim.truth import scene_truth
+from flexinspect.station.base import Station
+from flexinspect.station.lightstate import LightState
+
+
+class SimulatedLights:
+    """The light sources: the last state applied, checked against the layers present."""
+
+    def __init__(self, n_layers: int, state: LightState | None = None) -> None:
+        if n_layers < 1:
+            raise ValueError("a station needs at least one LED layer")
+        self._n_layers = n_layers
+        self._state = state if state is not None else LightState()
+        self.applied = 0
+
+    @property
+    def n_layers(self) -> int:
+        return self._n_layers
+
+    @property
+    def state(self) -> LightState:
+        return self._state
+
+    def apply(self, state: LightState) -> None:
+        """Set every source to ``state``; a layer the station lacks is an input error."""
+        if not isinstance(state, LightState):
+            raise TypeError(f"expected a LightState (got {type(state).__name__})")
+        if state.n_layers_used > self._n_layers:
+            raise InputError(
+                f"light state {state.describe()}: lights layer {state.n_layers_used}, "
+                f"but the simulated station has {self._n_layers} LED layers"
+            )
+        self._state = state
+        self.applied += 1
+
+
+class SimulatedStage:
+    """The z stage: a position in memory, travel-checked before it moves."""
+
+    def __init__(
+        self, travel_mm: tuple[float, float], start_z_mm: float = 0.0, resolution_mm: float = 0.0
+    ) -> None:
+        lo, hi = float(travel_mm[0]), float(travel_mm[1])
+        if not lo < hi:
+            raise ValueError(f"travel_mm must be (lowest, highest), got {travel_mm}")
+        self._travel = (lo, hi)
+        self.resolution_mm = float(resolution_mm)
+        self._z = self._snap(float(start_z_mm))
+        self.moves = 0
+
+    @classmethod
+    def from_model(cls, model: StageModel) -> SimulatedStage:
+        return cls(model.travel_mm, model.start_z_mm, model.resolution_mm)
+
+    @property
+    def z_mm(self) -> float:
+        return self._z
+
+    @property
+    def travel_mm(self) -> tuple[float, float]:
+        return self._travel
+
+    def _snap(self, z: float) -> float:
+        if self.resolution_mm > 0:
+            z = round(z / self.resolution_mm) * self.resolution_mm
+        return round(z, 9)
+
+    def move_z(self, z_mm: float) -> float:
+        """Move to ``z_mm`` (to the nearest step when the stage has a resolution)."""
+        lo, hi = self._travel
+        z = float(z_mm)
+        if not np.isfinite(z) or not lo - 1e-9 <= z <= hi + 1e-9:
+            raise TravelError(f"simulated stage: z = {z_mm} mm is beyond the travel {lo}..{hi} mm")
+        self._z = min(max(self._snap(z), lo), hi)
+        self.moves += 1
+        return self._z
+
+
+class SimulatedCamera:
+    """A camera that renders the scene under the lights' state at the stage's z."""
+
+    def __init__(
+        self,
+        renderer: SceneRenderer,
+        lights: SimulatedLights,
+        stage: SimulatedStage,
+        *,
+        noise: bool = True,
+    ) -> None:
+        self.renderer = renderer
+        self.lights = lights
+        self.stage = stage
+        self.sensor = Sensor(renderer.scene.sensor, noise=noise)
+        self.grabs = 0
+
+    def grab(self) -> np.ndarray:
+        """One frame (uint8 or uint16, rows x columns) of the current state and z."""
+        signal = self.renderer.compose(self.lights.state, self.stage.z_mm)
+        self.grabs += 1
+        return self.sensor.expose(signal)
+
+    def render(self, state: LightState, z_mm: float) -> np.ndarray:
+        """A frame of ``state`` at ``z_mm`` without touching the lights or the stage."""
+        return self.sensor.expose(self.renderer.compose(state, z_mm))
+
+
+class SimulatedStation:
+    """Builds a :class:`~flexinspect.station.base.Station` from a scene."""
+
+    @staticmethod
+    def from_scene(
+        scene: Scene | str | Path,
+        *,
+        noise: bool = True,
+        cache_bytes: int | None = None,
+    ) -> Station:
+        """A station whose camera renders ``scene`` (a model, or a path to load).
+
+        ``meta`` carries ``backend``, ``scene`` (name or path), ``black_level``,
+        ``bit_depth`` and the scene's ``truth`` (the procedure never reads it).
+        """
+        source: str
+        if isinstance(scene, Scene):
+            model = scene
+            source = scene.name
+        else:
+            model, _ = load_scene(scene)
+            source = str(scene)
+        kwargs: dict[str, Any] = {}
+        if cache_bytes is not None:
+            kwargs["cache_bytes"] = cache_bytes
+        renderer = SceneRenderer(model, **kwargs)
+        lights = SimulatedLights(len(model.illumination.layers))
+        stage = SimulatedStage.from_model(model.stage)
+        camera = SimulatedCamera(renderer, lights, stage, noise=noise)
+        return Station(
+            lights=lights,
+            stage=stage,
+            camera=camera,
+            pixel_size_mm=model.camera.pixel_size_mm,
+            name=f"simulated:{model.name}",
+            saturation=model.sensor.saturation_value,
+            meta={
+                "backend": "simulated",
+                "scene": source,
+                "black_level": model.sensor.black_level,
+                "bit_depth": model.sensor.bit_depth,
+                "truth": scene_truth(renderer),
+            },
+        )
