@@ -176,18 +176,72 @@ def curve(
         click.echo(f"plot written to {plot}")
 
 
+@main.group()
+def recipe() -> None:
+    """Recipes: one YAML file per chip family."""
+
+
+@recipe.command("check")
+@click.argument("recipes", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--layers", default=3, show_default=True, help="LED layers of the station.")
+@click.pass_context
+def recipe_check(ctx: click.Context, recipes: Sequence[str], layers: int) -> None:
+    """Validate RECIPE files; print file:line:col: field: message for each error."""
+    from flexinspect.recipe import check_layers, load_recipe
+    from flexinspect.yamlio import DocumentError
+
+    bad = 0
+    families: dict[str, str] = {}
+    for path in recipes:
+        try:
+            item = load_recipe(path)
+            check_layers(item, layers)
+        except DocumentError as exc:
+            bad += 1
+            for line in exc.messages:
+                click.echo(line, err=True)
+            continue
+        except FlexinspectError as exc:
+            bad += 1
+            click.echo(str(exc), err=True)
+            continue
+        if item.family in families:
+            bad += 1
+            click.echo(
+                f"{item.where('family')}: family: {item.family!r} is also the family of "
+                f"{families[item.family]}",
+                err=True,
+            )
+            continue
+        families[item.family] = path
+        click.echo(f"{path}: ok ({item.family}, sha256 {item.sha256[:12]})")
+    if bad:
+        ctx.exit(EXIT_INPUT)
+
+
+SCHEMAS = ("recipe", "stack", "scene")
+
+
 @main.command()
-@click.argument("what", type=click.Choice(["stack", "scene"]))
+@click.argument("what", type=click.Choice(SCHEMAS))
 def schema(what: str) -> None:
     """Print the JSON Schema of a file format."""
+    _echo_json(json_schema(what))
+
+
+def json_schema(what: str) -> dict[str, Any]:
+    """The JSON Schema named ``what`` (one of SCHEMAS)."""
+    if what == "recipe":
+        from flexinspect.recipe import recipe_json_schema
+
+        return recipe_json_schema()
     if what == "stack":
         from flexinspect.stack import stack_json_schema
 
-        _echo_json(stack_json_schema())
-    else:
-        from flexinspect.sim.scene import scene_json_schema
+        return stack_json_schema()
+    from flexinspect.sim.scene import scene_json_schema
 
-        _echo_json(scene_json_schema())
+    return scene_json_schema()
 
 
 def _register() -> None:
