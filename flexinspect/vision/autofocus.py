@@ -1,0 +1,1143 @@
+"""Autofocus search: find the working distance z at which a window is in focus.
+
+The paper's search is hill climbing (Roh et al. 2002, section 4.2): a climbing mode with
+the hopping distance dz (eq. 15), a three-point peak estimate (eq. 16), then the same
+again with the fine step. :func:`hill_climb` implements it exactly; :func:`bracket` is
+a search of our own that needs fewer acquisitions for the same accuracy (see its
+docstring for what ``bench/autofocus.py`` measured); :func:`scan` is the exhaustive
+baseline. :func:`autofocus` dispatches by name through :data:`SEARCHES`.
+
+Every search runs over a *source*, either
+
+* a stage and a camera, duck-typed (:class:`ZStage`, :class:`Camera`): the stage has
+  ``move_z(z_mm) -> float`` (moves, returns where it actually is) and optionally the
+  attributes ``travel_mm = (min, max)`` and ``z_mm`` (where it is now); the camera has
+  ``grab() -> ndarray``. Pass them as ``search(stage, camera)`` or ``search((stage,
+  camera))``, or pass one object that has both ``move_z`` and ``grab``;
+* or any function from z (mm) to an image, ``search(image_at)``; ``travel_mm`` must then
+  be given.
+
+All bookkeeping goes through a :class:`FocusProbe`: it moves, grabs, crops the window
+first and computes the focus measure on the window only, records the visited ``(z, F)``
+curve in order, counts acquisitions, travel and direction reversals, refuses to move
+outside the travel limits (``ValueError``; it never clamps), and stops the search when
+the acquisition budget is spent.
+
+A z that was already measured is not measured again: the probe returns the cached value
+(the scene is static while we focus) without moving or grabbing. Only real moves count
+travel, so a search that goes back to a z it measured still pays for the moves it makes
+afterwards.
+
+Nothing here imports ``flexinspect.station``, ``flexinspect.sim`` or the CLI.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from flexinspect.vision.focus import DEFAULT_MEASURE, Window, crop_window, get_measure
+
+__all__ = [
+    "DEFAULT_SEARCH",
+    "REASON_BUDGET",
+    "REASON_FLAT",
+    "REASON_LIMIT",
+    "REASON_WEAK",
+    "SEARCHES",
+    "Camera",
+    "FocusProbe",
+    "FocusResult",
+    "ZStage",
+    "autofocus",
+    "bracket",
+    "focus_confidence",
+    "hill_climb",
+    "parabolic_peak",
+    "scan",
+]
+
+#: A focus measure: ``f(image, window=None) -> float`` (larger is sharper).
+MeasureFn = Callable[..., float]
+#: A z (mm) -> image function, the second kind of source.
+ImageAtZ = Callable[[float], Any]
+
+#: A measured point: (z_mm, focus value).
+_Point = tuple[float, float]
+
+#: Positions closer than this (mm) are the same position.
+_Z_EPS = 1e-9
+
+#: Reason strings (the tests and the CLI look for these words).
+REASON_BUDGET = "acquisition budget exhausted"
+REASON_LIMIT = "peak at travel limit"
+REASON_FLAT = "flat focus curve"
+REASON_WEAK = "peak not significant"
+
+
+class ZStage(Protocol):
+    """What a search needs of a z stage (``travel_mm`` and ``z_mm`` are optional)."""
+
+    def move_z(self, z_mm: float) -> float:
+        """Move to ``z_mm``; return where the stage actually is."""
+        ...
+
+
+class Camera(Protocol):
+    """What a search needs of a camera."""
+
+    def grab(self) -> np.ndarray:
+        """One grayscale frame."""
+        ...
+
+
+class _BudgetExhausted(Exception):
+    """Raised by the probe when a search asks for one acquisition too many."""
+
+
+# --------------------------------------------------------------------------- result
+
+
+@dataclass(frozen=True)
+class FocusResult:
+    """The outcome of one autofocus search.
+
+    Attributes
+    ----------
+    z_mm : float
+        The best z found; the stage ends there (the actual position it reported).
+    measure : str
+        Name of the focus measure.
+    search : str
+        Name of the search.
+    acquisitions : int
+        Images grabbed and measured.
+    curve : list of (float, float)
+        Every measured ``(z_mm, value)``, in visiting order.
+    travel_mm : float
+        Total distance moved (sum of ``|moves|``), from the stage's position before the
+        search when it was known, else from the first z; includes the backlash moves.
+    reversals : int
+        How many times the direction of motion changed.
+    confidence : float
+        In [0, 1]: ``prominence * unimodality`` of the visited curve (see
+        :func:`focus_confidence`).
+    focused : bool
+        False when the peak lies at a travel limit, the curve is flat, the budget ran
+        out, or ``confidence < min_confidence``.
+    reason : str or None
+        Why not focused (None when focused).
+    peak_value : float
+        The largest measured value (NaN when nothing was measured).
+    params : dict
+        The resolved arguments of the search (JSON-ready), like bluesky's plan metadata.
+    """
+
+    z_mm: float
+    measure: str
+    search: str
+    acquisitions: int
+    curve: list[tuple[float, float]]
+    travel_mm: float
+    reversals: int
+    confidence: float
+    focused: bool
+    reason: str | None
+    peak_value: float
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready data (``curve`` as ``[[z_mm, value], ...]``)."""
+        return {
+            "z_mm": float(self.z_mm),
+            "measure": self.measure,
+            "search": self.search,
+            "acquisitions": int(self.acquisitions),
+            "curve": [[float(z), float(v)] for z, v in self.curve],
+            "travel_mm": float(self.travel_mm),
+            "reversals": int(self.reversals),
+            "confidence": float(self.confidence),
+            "focused": bool(self.focused),
+            "reason": self.reason,
+            "peak_value": None if math.isnan(self.peak_value) else float(self.peak_value),
+            "params": _json_ready(self.params),
+        }
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+# ------------------------------------------------------------------- peak estimates
+
+
+def parabolic_peak(
+    z_prev: float, f_prev: float, z_peak: float, f_peak: float, z_next: float, f_next: float
+) -> float:
+    """The z of the vertex of the parabola through three measures (eq. 16).
+
+    Parameters
+    ----------
+    z_prev, f_prev : float
+        One neighbour of the best point (in the paper, ``z_{T-1}``, the side the search
+        came from).
+    z_peak, f_peak : float
+        The best point, ``z_T``.
+    z_next, f_next : float
+        The other neighbour, ``z_{T+1}``.
+
+    Returns
+    -------
+    float
+        The vertex, clipped to ``[min(z), max(z)]``. For equally spaced points with
+        signed hopping distance ``dz = z_next - z_peak`` it is
+        ``z_T + (dz / 2) * (D_b - D_f) / (D_b + D_f)`` with ``D_f = F(z_T) - F(z_{T+1})``
+        and ``D_b = F(z_T) - F(z_{T-1})``: it moves toward the higher neighbour and is
+        ``z_T`` for a symmetric triple. When the three points do not bracket a maximum
+        (the middle value is not above the chord of the other two, or the vertex lies
+        beyond the outer points) it returns the z of the largest value. The order of
+        the two neighbours does not matter.
+
+    Notes
+    -----
+    The extracted text of eq. 16 reads ``z* = z_{T-1} + ...``, which would return
+    ``z_{T-1}`` for a symmetric peak; the vertex of the parabola is about ``z_T``.
+
+    References
+    ----------
+    Roh et al. 2002, section 4.2, eq. 16.
+
+    Examples
+    --------
+    >>> parabolic_peak(0.0, 1.0, 1.0, 2.0, 2.0, 1.0)
+    1.0
+    >>> round(parabolic_peak(0.0, 0.0, 1.0, 3.0, 2.0, 2.0), 6)  # toward the higher side
+    1.25
+    """
+    pts = sorted(((z_prev, f_prev), (z_peak, f_peak), (z_next, f_next)))
+    (za, fa), (zb, fb), (zc, fc) = pts
+    if not (za < zb < zc):
+        return float(max(pts, key=lambda p: p[1])[0])
+    # Middle above the chord <=> the parabola is concave (it has a maximum). A vertex
+    # beyond the outer points is clipped to the higher of them.
+    chord = fa + (fc - fa) * (zb - za) / (zc - za)
+    if not fb > chord:
+        best = max(pts, key=lambda p: p[1])
+        return float(zb if fb >= best[1] else best[0])
+    num = (zb - za) ** 2 * (fb - fc) - (zb - zc) ** 2 * (fb - fa)
+    den = (zb - za) * (fb - fc) - (zb - zc) * (fb - fa)
+    z = zb - 0.5 * num / den
+    return float(min(max(z, za), zc))
+
+
+def _log_parabolic_peak(
+    a: tuple[float, float], b: tuple[float, float], c: tuple[float, float]
+) -> float:
+    """Vertex of the parabola through ``(z, log F)``: the Gaussian through three
+    measures. Falls back to :func:`parabolic_peak` when a value is not positive."""
+    if min(a[1], b[1], c[1]) > 0:
+        return parabolic_peak(a[0], math.log(a[1]), b[0], math.log(b[1]), c[0], math.log(c[1]))
+    return parabolic_peak(a[0], a[1], b[0], b[1], c[0], c[1])
+
+
+def focus_confidence(curve: list[tuple[float, float]]) -> float:
+    """How clearly the visited focus curve shows one peak, in [0, 1].
+
+    ``confidence = prominence * unimodality`` over the measured points sorted by z, with
+    ``p`` the index of the largest value ``F_p``:
+
+    * ``prominence = min(drop_left, drop_right)``, where ``drop_left = (F_p - min(F
+      left of p)) / |F_p|`` is how far the curve was seen to fall on the left of the
+      peak, relative to its height, and likewise on the right: 0 when nothing was
+      measured on one side (a peak at the edge of what was seen, e.g. at a travel
+      limit), 1 when the curve falls to 0 on both sides.
+    * ``unimodality = max(0, 1 - 2 W / V)``, with ``V`` the total variation of the
+      curve (sum of ``|F_{i+1} - F_i|``) and ``W`` the part of it that goes the wrong way
+      (falling before the peak or rising after it): 1 for a clean single peak, about 0
+      for a curve that is only noise.
+
+    The prominence is a relative change of the measure, so ``min_confidence`` must lie
+    above the relative noise of the measure for noise not to pass for a peak. For the
+    Sobel variance of a window of pure noise (2 % of full scale) that noise is about
+    3 % at 128 x 128 pixels but 10-17 % at 32 x 32: the default 0.1 suits windows of
+    about 64 x 64 pixels and more; raise it for smaller windows.
+
+    A test such as "peak > mean + 2 std of the visited values" is not used: a good
+    search puts most of its samples close to the peak, so on a sharp, well found peak
+    the visited values are mostly high and that test fails.
+    """
+    if len(curve) < 3:
+        return 0.0
+    pts = sorted(curve)
+    f = np.array([v for _, v in pts], dtype=float)
+    p = int(np.argmax(f))
+    top = float(f[p])
+    if p == 0 or p == len(f) - 1 or top == 0:
+        return 0.0
+    drops = [(top - float(side.min())) / abs(top) for side in (f[:p], f[p + 1 :])]
+    prominence = min(1.0, max(0.0, min(drops)))
+    d = np.diff(f)
+    total = float(np.abs(d).sum())
+    if total <= 0:
+        return 0.0
+    wrong = float(-d[:p][d[:p] < 0].sum() + d[p:][d[p:] > 0].sum())
+    unimodality = max(0.0, 1.0 - 2.0 * wrong / total)
+    return float(prominence * unimodality)
+
+
+# ------------------------------------------------------------------------- the probe
+
+
+class FocusProbe:
+    """Moves, grabs, measures and keeps the books for one search.
+
+    Parameters
+    ----------
+    stage : ZStage or None
+        The z stage; None when ``image_at`` is given.
+    camera : Camera or None
+        The camera; None when ``image_at`` is given.
+    image_at : callable or None
+        A z (mm) -> image function, instead of a stage and a camera.
+    travel_mm : (float, float)
+        The travel limits; a move outside them raises ``ValueError`` before anything
+        moves.
+    measure : str or callable
+        A name in :data:`flexinspect.vision.focus.MEASURES` or a callable
+        ``f(image) -> float``.
+    window : (x, y, w, h) or None
+        The window (x = column of the left edge, y = row of the top edge); the image is
+        cropped to it *before* the measure is computed.
+    max_acquisitions : int
+        The budget: asking for one more acquisition stops the search.
+
+    Attributes
+    ----------
+    curve : list of (float, float)
+        Every measured ``(z_mm, value)``, in visiting order (actual z).
+    acquisitions : int
+        Images grabbed and measured.
+    travel_mm : float
+        Sum of ``|moves|``, from the stage's ``z_mm`` before the first move when the
+        stage tells it, else from the first z.
+    reversals : int
+        Changes of the direction of motion.
+    moves : list of float
+        Every position moved to (actual), including moves without an acquisition.
+    position : float or None
+        Where the stage is.
+
+    Notes
+    -----
+    :meth:`sample` returns the cached value for a z already measured, without moving
+    or grabbing: the scene is static while the search runs.
+    """
+
+    def __init__(
+        self,
+        stage: ZStage | None = None,
+        camera: Camera | None = None,
+        *,
+        image_at: ImageAtZ | None = None,
+        travel_mm: tuple[float, float],
+        measure: str | MeasureFn = DEFAULT_MEASURE,
+        window: Window | None = None,
+        max_acquisitions: int = 40,
+    ) -> None:
+        if image_at is None and (stage is None or camera is None):
+            raise ValueError("FocusProbe needs a stage and a camera, or image_at")
+        self.stage = stage
+        self.camera = camera
+        self.image_at = image_at
+        self.travel = (float(travel_mm[0]), float(travel_mm[1]))
+        self.measure_name, self._measure = _resolve_measure(measure)
+        self.window = window
+        self.max_acquisitions = int(max_acquisitions)
+        self.curve: list[tuple[float, float]] = []
+        self.moves: list[float] = []
+        self.acquisitions = 0
+        self.travel_mm = 0.0
+        self.reversals = 0
+        self.last_direction = 0
+        self._cache: dict[float, tuple[float, float]] = {}
+        #: Where the stage is (None until known: a z -> image source before its first z).
+        self.position: float | None = _stage_z(stage)
+
+    def move(self, z_mm: float) -> float:
+        """Move to ``z_mm`` (no acquisition); return the actual position."""
+        lo, hi = self.travel
+        if not (lo <= z_mm <= hi):
+            raise ValueError(
+                f"refusing to move to z = {z_mm:g} mm: outside the travel limits "
+                f"[{lo:g}, {hi:g}] mm"
+            )
+        actual = float(z_mm)
+        if self.stage is not None:
+            reported = self.stage.move_z(z_mm)
+            if reported is not None:  # a stage that does not report: trust the target
+                actual = float(reported)
+        if self.position is not None:
+            delta = actual - self.position
+            self.travel_mm += abs(delta)
+            if abs(delta) > _Z_EPS:
+                direction = 1 if delta > 0 else -1
+                if self.last_direction and direction != self.last_direction:
+                    self.reversals += 1
+                self.last_direction = direction
+        self.position = actual
+        self.moves.append(actual)
+        return actual
+
+    def sample(self, z_mm: float) -> tuple[float, float]:
+        """Measure at ``z_mm``: ``(actual z, focus value)``; cached per z."""
+        key = round(float(z_mm), 9)
+        if key in self._cache:
+            return self._cache[key]
+        if self.acquisitions >= self.max_acquisitions:
+            raise _BudgetExhausted
+        z = self.move(z_mm)
+        if self.image_at is not None:
+            image = self.image_at(z)
+        else:
+            assert self.camera is not None
+            image = self.camera.grab()
+        value = self.measure_image(image)
+        self.acquisitions += 1
+        self.curve.append((z, value))
+        self._cache[key] = (z, value)
+        return z, value
+
+    def measure_image(self, image: Any) -> float:
+        """The focus measure of ``image`` on the window only."""
+        arr = np.asarray(image)
+        if self.window is not None:
+            arr = crop_window(arr, self.window)
+        value = float(self._measure(arr))
+        if not math.isfinite(value):
+            raise ValueError(f"measure {self.measure_name!r} returned {value!r}")
+        return value
+
+    def approach(self, z_mm: float, direction: int, backlash_mm: float) -> float:
+        """Go to ``z_mm`` arriving while moving in ``direction`` (+1 or -1).
+
+        When the last move would come from the wrong side, first move past the target
+        by ``backlash_mm`` (clipped to the travel), then to it. No acquisition. At a
+        travel limit that leaves no room to go past, the target is reached directly.
+        """
+        pos = self.position
+        if pos is not None and abs(z_mm - pos) <= _Z_EPS and self.last_direction == direction:
+            return pos
+        if pos is None or (z_mm - pos) * direction <= _Z_EPS:
+            lo, hi = self.travel
+            pre = min(max(z_mm - direction * backlash_mm, lo), hi)
+            if abs(pre - z_mm) > _Z_EPS:
+                self.move(pre)
+        return self.move(z_mm)
+
+
+def _stage_z(stage: object) -> float | None:
+    """The stage's current z when it tells (a finite ``z_mm`` attribute), else None."""
+    z = getattr(stage, "z_mm", None) if stage is not None else None
+    if isinstance(z, bool) or not isinstance(z, int | float | np.number):
+        return None
+    value = float(z)
+    return value if math.isfinite(value) else None
+
+
+def _resolve_measure(measure: str | MeasureFn) -> tuple[str, MeasureFn]:
+    if isinstance(measure, str):
+        return measure, get_measure(measure)
+    if callable(measure):
+        return str(getattr(measure, "__name__", repr(measure))), measure
+    raise ValueError(f"measure: expected a measure name or a callable (got {measure!r})")
+
+
+# ------------------------------------------------------------------ configuration
+
+
+@dataclass(frozen=True)
+class _Config:
+    start: float
+    coarse: float
+    fine: float
+    lo: float
+    hi: float
+    approach: int
+    backlash: float
+    min_confidence: float
+
+    def clip(self, z: float) -> float:
+        return min(max(z, self.lo), self.hi)
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    z: float
+    reason: str | None = None
+
+
+def _split_source(source: Any, camera: Any) -> tuple[ZStage | None, Camera | None, ImageAtZ | None]:
+    if camera is not None:
+        if not hasattr(source, "move_z") or not hasattr(camera, "grab"):
+            raise TypeError("source: with a camera, source must be a stage with move_z()")
+        return source, camera, None
+    if isinstance(source, tuple | list) and len(source) == 2:
+        return _split_source(source[0], source[1])
+    if hasattr(source, "move_z") and hasattr(source, "grab"):
+        return source, source, None
+    if callable(source):
+        return None, None, source
+    raise TypeError(
+        "source: expected (stage, camera), an object with move_z() and grab(), "
+        f"or a function from z to an image (got {type(source).__name__})"
+    )
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise ValueError(f"{name}: must be a number (got {value!r})")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name}: must be finite (got {value!r})")
+    return v
+
+
+def _configure(
+    search: str,
+    source: Any,
+    camera: Any,
+    *,
+    start_mm: float | None,
+    coarse_step_mm: float,
+    fine_step_mm: float,
+    travel_mm: tuple[float, float] | None,
+    max_acquisitions: int,
+    approach: int,
+    backlash_mm: float | None,
+    measure: str | MeasureFn,
+    window: Window | None,
+    min_confidence: float,
+) -> tuple[FocusProbe, _Config, dict[str, Any]]:
+    stage, cam, image_at = _split_source(source, camera)
+    coarse = _number("coarse_step_mm", coarse_step_mm)
+    if coarse <= 0:
+        raise ValueError(f"coarse_step_mm: must be > 0 (got {coarse_step_mm!r})")
+    fine = _number("fine_step_mm", fine_step_mm)
+    if fine <= 0:
+        raise ValueError(f"fine_step_mm: must be > 0 (got {fine_step_mm!r})")
+    if fine > coarse:
+        raise ValueError(
+            f"fine_step_mm: must be <= coarse_step_mm {coarse:g} (got {fine_step_mm!r})"
+        )
+    if travel_mm is None:
+        travel_mm = getattr(stage, "travel_mm", None) if stage is not None else None
+        if travel_mm is None:
+            raise ValueError("travel_mm: required when the stage does not give travel_mm")
+    try:
+        lo_raw, hi_raw = travel_mm
+    except (TypeError, ValueError):
+        raise ValueError(f"travel_mm: expected (min, max) (got {travel_mm!r})") from None
+    lo, hi = _number("travel_mm", lo_raw), _number("travel_mm", hi_raw)
+    if not lo < hi:
+        raise ValueError(f"travel_mm: min must be < max (got {travel_mm!r})")
+    if start_mm is None:
+        here = _stage_z(stage)
+        start = here if here is not None else 0.5 * (lo + hi)
+    else:
+        start = _number("start_mm", start_mm)
+    if not lo <= start <= hi:
+        raise ValueError(f"start_mm: must lie inside travel_mm [{lo:g}, {hi:g}] (got {start:g})")
+    if (
+        isinstance(max_acquisitions, bool)
+        or not isinstance(max_acquisitions, int | np.integer)
+        or max_acquisitions < 3
+    ):
+        raise ValueError(f"max_acquisitions: must be an integer >= 3 (got {max_acquisitions!r})")
+    if isinstance(approach, bool) or approach not in (1, -1):
+        raise ValueError(f"approach: must be +1 or -1 (got {approach!r})")
+    backlash = coarse if backlash_mm is None else _number("backlash_mm", backlash_mm)
+    if backlash < 0:
+        raise ValueError(f"backlash_mm: must be >= 0 (got {backlash_mm!r})")
+    backlash = min(backlash, hi - lo)
+    min_conf = _number("min_confidence", min_confidence)
+    if not 0.0 <= min_conf <= 1.0:
+        raise ValueError(f"min_confidence: must be in [0, 1] (got {min_confidence!r})")
+    if window is not None:
+        try:
+            x, y, w, h = (int(v) for v in window)
+        except (TypeError, ValueError):
+            raise ValueError(f"window: expected (x, y, w, h) (got {window!r})") from None
+        if w <= 0 or h <= 0 or x < 0 or y < 0:
+            raise ValueError(f"window: expected x, y >= 0 and w, h > 0 (got {window!r})")
+        window = (x, y, w, h)
+    probe = FocusProbe(
+        stage,
+        cam,
+        image_at=image_at,
+        travel_mm=(lo, hi),
+        measure=measure,
+        window=window,
+        max_acquisitions=int(max_acquisitions),
+    )
+    cfg = _Config(start, coarse, fine, lo, hi, int(approach), backlash, min_conf)
+    params: dict[str, Any] = {
+        "search": search,
+        "start_mm": start,
+        "coarse_step_mm": coarse,
+        "fine_step_mm": fine,
+        "travel_mm": [lo, hi],
+        "max_acquisitions": int(max_acquisitions),
+        "approach": int(approach),
+        "backlash_mm": backlash,
+        "measure": probe.measure_name,
+        "window": None if window is None else list(window),
+        "min_confidence": min_conf,
+        "source": "stage+camera" if image_at is None else "function",
+    }
+    return probe, cfg, params
+
+
+def _run(
+    name: str,
+    core: Callable[[FocusProbe, _Config], _Outcome],
+    source: Any,
+    camera: Any,
+    kwargs: dict[str, Any],
+) -> FocusResult:
+    probe, cfg, params = _configure(name, source, camera, **kwargs)
+    try:
+        outcome = core(probe, cfg)
+    except _BudgetExhausted:
+        best = max(probe.curve, key=lambda p: p[1])[0] if probe.curve else cfg.start
+        outcome = _Outcome(
+            best, f"{REASON_BUDGET} ({probe.acquisitions} of {probe.max_acquisitions})"
+        )
+    values = [v for _, v in probe.curve]
+    reason = outcome.reason
+    if _all_equal(probe):
+        flat = f"{REASON_FLAT}: all {len(values)} measured values are equal"
+        reason = flat if reason is None or reason.startswith(REASON_FLAT) else f"{flat}; {reason}"
+    z_final = probe.approach(outcome.z, cfg.approach, cfg.backlash)
+    confidence = focus_confidence(probe.curve)
+    if reason is None and confidence < cfg.min_confidence:
+        reason = (
+            f"{REASON_WEAK}: confidence {confidence:.3f} < min_confidence {cfg.min_confidence:g}"
+        )
+    return FocusResult(
+        z_mm=z_final,
+        measure=probe.measure_name,
+        search=name,
+        acquisitions=probe.acquisitions,
+        curve=list(probe.curve),
+        travel_mm=probe.travel_mm,
+        reversals=probe.reversals,
+        confidence=confidence,
+        focused=reason is None,
+        reason=reason,
+        peak_value=max(values) if values else math.nan,
+        params=params,
+    )
+
+
+def _limit_reason(z: float, cfg: _Config) -> str:
+    return f"{REASON_LIMIT} z = {z:g} mm (travel [{cfg.lo:g}, {cfg.hi:g}] mm)"
+
+
+def _all_equal(probe: FocusProbe) -> bool:
+    values = [v for _, v in probe.curve]
+    return len(values) > 1 and max(values) == min(values)
+
+
+# ----------------------------------------------------------------------- hill climb
+
+
+@dataclass(frozen=True)
+class _Pass:
+    z: float  # the peak estimate (or the limit)
+    at_limit: bool
+    peak: _Point  # z_T, the best measure of the pass
+    ahead: _Point | None  # z_{T+1}, None at a travel limit
+
+
+def _climb(probe: FocusProbe, cfg: _Config, z0: float, step: float, direction: int) -> _Pass:
+    """One climbing pass (eq. 15) and its three-point estimate (eq. 16)."""
+    here = probe.sample(z0)
+    d = direction
+    if abs(here[0] - (cfg.hi if d > 0 else cfg.lo)) <= _Z_EPS:
+        d = -d  # no room in the initial direction
+    ahead = probe.sample(cfg.clip(here[0] + d * step))
+    if abs(ahead[0] - here[0]) <= _Z_EPS:  # no room either way: travel < _Z_EPS
+        return _Pass(here[0], True, here, None)
+    if ahead[1] < here[1]:
+        # Went down: the start is beyond the peak; climb the other way from z0.
+        d = -d
+        behind, cur = ahead, here
+    else:
+        behind, cur = here, ahead
+    while True:
+        if abs(cur[0] - (cfg.hi if d > 0 else cfg.lo)) <= _Z_EPS:
+            return _Pass(cur[0], True, cur, None)
+        nxt = probe.sample(cfg.clip(cur[0] + d * step))
+        if (nxt[0] - cur[0]) * d <= _Z_EPS:  # the stage did not get any further
+            return _Pass(cur[0], True, cur, None)
+        if nxt[1] < cur[1]:
+            # F(z_{T-1}) <= F(z_T) > F(z_{T+1})
+            if behind[1] == cur[1]:  # a plateau of equal values: its middle
+                z = _plateau_middle(probe.curve, cur)
+            else:
+                z = parabolic_peak(behind[0], behind[1], cur[0], cur[1], nxt[0], nxt[1])
+            return _Pass(z, False, cur, nxt)
+        behind, cur = cur, nxt
+
+
+def _plateau_middle(curve: list[_Point], peak: _Point) -> float:
+    """The middle of the run of visited points (sorted by z) around ``peak`` whose
+    values all equal ``peak``'s."""
+    pts = sorted(curve)
+    i = pts.index(peak)
+    j, k = i, i
+    while j > 0 and pts[j - 1][1] == peak[1]:
+        j -= 1
+    while k < len(pts) - 1 and pts[k + 1][1] == peak[1]:
+        k += 1
+    return 0.5 * (pts[j][0] + pts[k][0])
+
+
+def _hill_climb_core(probe: FocusProbe, cfg: _Config) -> _Outcome:
+    coarse = _climb(probe, cfg, cfg.start, cfg.coarse, +1)
+    if _all_equal(probe):
+        return _Outcome(coarse.z, f"{REASON_FLAT}")
+    # The fine pass starts at the estimate, heading toward the higher coarse neighbour
+    # (inward from a limit).
+    peak = coarse.peak
+    if coarse.ahead is None:
+        d = -1 if abs(peak[0] - cfg.hi) <= _Z_EPS else 1
+    elif abs(coarse.z - peak[0]) > _Z_EPS:
+        d = 1 if coarse.z > peak[0] else -1
+    else:
+        d = 1 if coarse.ahead[0] > peak[0] else -1
+    fine = _climb(probe, cfg, coarse.z, cfg.fine, d)
+    if fine.at_limit:
+        return _Outcome(fine.z, _limit_reason(fine.z, cfg))
+    return _Outcome(fine.z)
+
+
+# ------------------------------------------------------------------------- bracket
+
+#: Growth of the hopping distance while bracketing (1 = constant steps).
+_GROWTH = 1.25
+#: A change of F by less than this fraction of the larger value is not significant.
+_SIGNIFICANT = 0.2
+#: The final neighbours of the best point are at most this many fine steps away.
+_FINAL_SPACING = 1.0
+#: The exponent p of the blur model F ~ sigma**-p used to interpolate wide brackets.
+_V_POWER = 1.0
+#: Brackets wider than this many final spacings on one side use the V model.
+_V_WIDE = 2.0
+
+
+def _walk(
+    probe: FocusProbe, cfg: _Config, start: _Point, d: int, best: _Point | None = None
+) -> tuple[list[_Point], bool]:
+    """Step from ``start`` in direction ``d`` until F falls significantly below the best
+    value seen (``best``, else the best of this walk) (True) or a travel limit is
+    reached (False). Returns the points in walking order, ``start`` first.
+    The hopping distance starts at the coarse step and grows by ``_GROWTH`` each step."""
+    pts = [start]
+    best = start if best is None or start[1] > best[1] else best
+    step = cfg.coarse
+    bound = cfg.hi if d > 0 else cfg.lo
+    while abs(pts[-1][0] - bound) > _Z_EPS:
+        nxt = probe.sample(cfg.clip(pts[-1][0] + d * step))
+        if (nxt[0] - pts[-1][0]) * d <= _Z_EPS:  # the stage did not get any further
+            break
+        pts.append(nxt)
+        if nxt[1] > best[1]:
+            best = nxt
+        elif nxt[1] < best[1] * (1 - _SIGNIFICANT):
+            return pts, True
+        step = abs(nxt[0] - pts[-2][0]) * _GROWTH
+    return pts, False
+
+
+def _neighbours(pts: list[_Point], best: _Point) -> tuple[_Point | None, _Point | None]:
+    below = [p for p in pts if p[0] < best[0]]
+    above = [p for p in pts if p[0] > best[0]]
+    return (max(below) if below else None, min(above) if above else None)
+
+
+def _bracket_core(probe: FocusProbe, cfg: _Config) -> _Outcome:
+    h = cfg.fine * _FINAL_SPACING
+    start = probe.sample(cfg.start)
+    # Head for the longer part of the travel: with no other knowledge, it is the more
+    # likely to hold the peak.
+    d = 1 if cfg.hi - start[0] >= start[0] - cfg.lo else -1
+    pts, dropped = _walk(probe, cfg, start, d)
+    best = max(pts, key=lambda p: p[1])
+    rose = best[1] * (1 - _SIGNIFICANT) > start[1]
+    if best is start or not (dropped or rose):
+        # The peak is behind the start, or this side showed nothing: the other side.
+        more, _ = _walk(probe, cfg, start, -d)
+        pts = pts + more[1:]
+        best = max(pts, key=lambda p: p[1])
+    if _all_equal(probe):
+        return _Outcome(best[0], REASON_FLAT)
+    # Make sure F was seen to fall significantly on both sides of the best point (or
+    # that a travel limit is there): it is the evidence that this is a peak.
+    for side in (1, -1, 1):
+        best = max(pts, key=lambda p: p[1])
+        beyond = [p for p in pts if (p[0] - best[0]) * side > _Z_EPS]
+        if not beyond or min(p[1] for p in beyond) < best[1] * (1 - _SIGNIFICANT):
+            continue
+        outer = max(beyond, key=lambda p: p[0] * side)
+        more, _ = _walk(probe, cfg, outer, side, best)
+        pts = pts + more[1:]
+    best = max(pts, key=lambda p: p[1])
+    a, c = _neighbours(pts, best)
+    if a is not None and c is not None:
+        return _Outcome(_refine(probe, a, best, c, h, cfg.approach))
+    # The best point is at a travel limit: one fine step inward tells a peak at the limit
+    # from one just inside it.
+    inward = 1 if a is None else -1
+    inner = probe.sample(cfg.clip(best[0] + inward * cfg.fine))
+    far = [p for p in pts if (p[0] - inner[0]) * inward > _Z_EPS]
+    if inner[1] <= best[1] or not far:
+        return _Outcome(best[0], _limit_reason(best[0], cfg))
+    other = min(far, key=lambda p: abs(p[0] - inner[0]))
+    lo_pt, hi_pt = (best, other) if inward > 0 else (other, best)
+    return _Outcome(_refine(probe, lo_pt, inner, hi_pt, h, cfg.approach))
+
+
+def _v_peak(a: _Point, b: _Point, c: _Point, power: float) -> float | None:
+    """The apex of the V through three measures transformed to ``g = F**(-1/power)``.
+
+    If ``F ~ sigma**-power`` and the blur ``sigma`` grows linearly with ``|z - z0|``,
+    ``g`` is a V with its apex at ``z0``: two of the points fix the slope of one branch,
+    the third (with equal and opposite slope) the apex. None when not applicable."""
+    if min(a[1], b[1], c[1]) <= 0:
+        return None
+    (za, ga), (zb, gb), (zc, gc) = ((p[0], p[1] ** (-1.0 / power)) for p in (a, b, c))
+    found = []
+    m = (ga - gb) / (zb - za)  # a, b on the left branch, apex in [zb, zc]
+    if m > 0:
+        x = 0.5 * (zb + zc) - (gc - gb) / (2 * m)
+        if zb <= x <= zc:
+            found.append(x)
+    m = (gc - gb) / (zc - zb)  # b, c on the right branch, apex in [za, zb]
+    if m > 0:
+        x = 0.5 * (za + zb) + (ga - gb) / (2 * m)
+        if za <= x <= zb:
+            found.append(x)
+    if not found:
+        return None
+    return sum(found) / len(found)
+
+
+def _refine(probe: FocusProbe, a: _Point, b: _Point, c: _Point, h: float, approach: int) -> float:
+    """Shrink the bracket ``a < b < c`` (``b`` best) until both sides are <= ``h``;
+    return the Gaussian (log-parabola) vertex of the final triple.
+
+    When both of b's neighbours are missing, the one on the ``approach`` side is
+    measured first, so that the search tends to end below (for ``approach=+1``) the
+    result and the final move arrives from the right side without a backlash detour."""
+    tol = h * (1 + 1e-9)
+    while (b[0] - a[0]) > tol or (c[0] - b[0]) > tol:
+        left, right = b[0] - a[0], c[0] - b[0]
+        u = None
+        if max(left, right) > _V_WIDE * h:
+            u = _v_peak(a, b, c, _V_POWER)
+        if u is None:
+            u = _log_parabolic_peak(a, b, c)
+        side = 1 if u > b[0] else -1
+        room = right if side > 0 else left
+        offset = abs(u - b[0])
+        if offset >= 0.5 * h and room > h:
+            # The vertex is a better centre than b: measure it (not too near the end).
+            target = b[0] + side * min(offset, room - 0.5 * h)
+        else:
+            # The vertex is at b: measure b's missing neighbour, one fine spacing away.
+            both_missing = left > tol and right > tol
+            side = approach if both_missing else (1 if right > tol else -1)
+            room = right if side > 0 else left
+            target = b[0] + side * (h if room > 1.5 * h else 0.5 * room)
+        pt = probe.sample(target)
+        if not (a[0] < pt[0] < c[0]) or abs(pt[0] - b[0]) <= _Z_EPS:
+            break  # the stage cannot resolve finer positions
+        if pt[1] > b[1]:
+            if pt[0] > b[0]:
+                a, b = b, pt
+            else:
+                c, b = b, pt
+        elif pt[0] > b[0]:
+            c = pt
+        else:
+            a = pt
+    return _log_parabolic_peak(a, b, c)
+
+
+# ----------------------------------------------------------------------------- scan
+
+
+def _scan_core(probe: FocusProbe, cfg: _Config) -> _Outcome:
+    n = math.floor((cfg.hi - cfg.lo) / cfg.fine + 1e-9)
+    zs = [min(cfg.lo + i * cfg.fine, cfg.hi) for i in range(n + 1)]
+    if cfg.hi - zs[-1] > _Z_EPS:
+        zs.append(cfg.hi)
+    if abs(cfg.start - cfg.hi) < abs(cfg.start - cfg.lo):
+        zs.reverse()  # start from the nearer end
+    pts = sorted(probe.sample(z) for z in zs)
+    i = max(range(len(pts)), key=lambda k: pts[k][1])
+    if i == 0 or i == len(pts) - 1:
+        return _Outcome(pts[i][0], _limit_reason(pts[i][0], cfg))
+    (za, fa), (zb, fb), (zc, fc) = pts[i - 1], pts[i], pts[i + 1]
+    return _Outcome(parabolic_peak(za, fa, zb, fb, zc, fc))
+
+
+# ---------------------------------------------------------------------- public API
+
+_DOC_PARAMS = """
+    Parameters
+    ----------
+    source : (stage, camera), stage, or callable
+        A stage with ``move_z`` (and optionally ``travel_mm``, ``z_mm``) followed by a
+        camera with ``grab``; or one object with both; or a function z (mm) -> image.
+    camera : Camera, optional
+        The camera when ``source`` is the stage.
+    start_mm : float, optional
+        Where the search starts; default the stage's current z, else the middle of the
+        travel.
+    coarse_step_mm : float
+        The coarse hopping distance dz (> 0).
+    fine_step_mm : float
+        The fine hopping distance (0 < fine <= coarse).
+    travel_mm : (float, float), optional
+        Travel limits; default ``stage.travel_mm``. Never exceeded.
+    max_acquisitions : int
+        The acquisition budget (>= 3); when spent the result has ``focused=False``.
+    approach : {+1, -1}
+        The final move to the result is made moving in this direction (backlash).
+    backlash_mm : float, optional
+        How far past the result to go first when the last move would arrive from the
+        wrong side; default the coarse step, clipped to the travel.
+    measure : str or callable
+        Focus measure name (``flexinspect.vision.focus.MEASURES``) or ``f(image)``.
+    window : (x, y, w, h), optional
+        Only this window of each image is measured.
+    min_confidence : float
+        Below this :func:`focus_confidence` the result is not focused.
+
+    Returns
+    -------
+    FocusResult
+"""
+
+_DOC_EXAMPLE = """
+    Examples
+    --------
+    A simulated source: a seeded texture blurred in proportion to the distance from the
+    true focus at z = 1.3 mm.
+
+    >>> import cv2, numpy as np
+    >>> texture = np.random.default_rng(0).uniform(0, 255, (64, 64)).astype(np.float32)
+    >>> def image_at(z_mm):
+    ...     return cv2.GaussianBlur(texture, (0, 0), 0.4 + 3.0 * abs(z_mm - 1.3))
+    >>> r = {name}(image_at, start_mm=-2.0, coarse_step_mm=0.5, fine_step_mm=0.1,
+    ...     travel_mm=(-3.0, 3.0){extra})
+    >>> r.focused, abs(r.z_mm - 1.3) < 0.1, r.acquisitions <= {acq}
+    (True, True, True)
+"""
+
+
+def hill_climb(
+    source: Any,
+    camera: Camera | None = None,
+    /,
+    *,
+    start_mm: float | None = None,
+    coarse_step_mm: float = 0.5,
+    fine_step_mm: float = 0.1,
+    travel_mm: tuple[float, float] | None = None,
+    max_acquisitions: int = 40,
+    approach: int = 1,
+    backlash_mm: float | None = None,
+    measure: str | MeasureFn = DEFAULT_MEASURE,
+    window: Window | None = None,
+    min_confidence: float = 0.1,
+) -> FocusResult:
+    kwargs = dict(locals())
+    del kwargs["source"], kwargs["camera"]
+    return _run("hill_climb", _hill_climb_core, source, camera, kwargs)
+
+
+def bracket(
+    source: Any,
+    camera: Camera | None = None,
+    /,
+    *,
+    start_mm: float | None = None,
+    coarse_step_mm: float = 0.5,
+    fine_step_mm: float = 0.1,
+    travel_mm: tuple[float, float] | None = None,
+    max_acquisitions: int = 40,
+    approach: int = 1,
+    backlash_mm: float | None = None,
+    measure: str | MeasureFn = DEFAULT_MEASURE,
+    window: Window | None = None,
+    min_confidence: float = 0.1,
+) -> FocusResult:
+    kwargs = dict(locals())
+    del kwargs["source"], kwargs["camera"]
+    return _run("bracket", _bracket_core, source, camera, kwargs)
+
+
+def scan(
+    source: Any,
+    camera: Camera | None = None,
+    /,
+    *,
+    start_mm: float | None = None,
+    coarse_step_mm: float = 0.5,
+    fine_step_mm: float = 0.1,
+    travel_mm: tuple[float, float] | None = None,
+    max_acquisitions: int = 40,
+    approach: int = 1,
+    backlash_mm: float | None = None,
+    measure: str | MeasureFn = DEFAULT_MEASURE,
+    window: Window | None = None,
+    min_confidence: float = 0.1,
+) -> FocusResult:
+    kwargs = dict(locals())
+    del kwargs["source"], kwargs["camera"]
+    return _run("scan", _scan_core, source, camera, kwargs)
+
+
+hill_climb.__doc__ = (
+    """The paper's hill-climbing search (Roh et al. 2002, section 4.2).
+
+    Climbing mode with the coarse hopping distance dz (eq. 15): measure F(z0), step to
+    z0 + dz (toward +z, or -z from the upper limit); if F went down the start is beyond
+    the peak and the search climbs the other way; it continues while F rises (or stays
+    equal) until F(z_{T-1}) <= F(z_T) > F(z_{T+1}), then estimates the peak from the
+    three measures (eq. 16, :func:`parabolic_peak`; the middle of a plateau of equal
+    values). The same is done again from that estimate with the fine step, first toward
+    the higher coarse neighbour. Steps are shortened at a travel limit; a climb that
+    reaches a limit still rising stops there (``focused=False``, "peak at travel limit").
+    A curve of equal values is reported as flat and stops after the coarse pass.
+"""
+    + _DOC_PARAMS
+    + _DOC_EXAMPLE.format(name="hill_climb", extra="", acq=20)
+)
+
+bracket.__doc__ = (
+    """Bracket the peak with growing steps, then refine the bracket: our own search.
+
+    1. **Bracket.** Measure the start, then step toward the longer part of the travel
+       (with nothing else known, the likelier to hold the peak), the hopping distance
+       starting at the coarse step and growing by 1.25 each step, until F falls
+       *significantly* (by more than 20 %) below the best value seen. If the best value
+       is the start, or that side showed no significant rise, walk the other side from
+       the start the same way. Then make sure F was seen to fall significantly on both
+       sides of the best point, walking on where it did not (a wide peak), so that the
+       evidence for a peak is there. Changes smaller than 20 % are taken for noise: far
+       from focus, where the curve is flat, the walk keeps going instead of turning at
+       the first noisy dip, which is where hill climbing gets lost.
+    2. **Refine** the bracket ``a < b < c`` (b the best so far). While a side is wider
+       than two fine steps, the next z is the apex of the V through the three points
+       in ``1 / F``: a focus measure falls roughly as ``1 / sigma`` of the blur, and the
+       blur grows linearly with ``|z - z_focus|``, so ``1 / F`` is nearly a V with its
+       apex at the focus, and the apex lands within about one fine step of the focus
+       from a coarse bracket. Closer in, it is the vertex of the Gaussian through the
+       three (a parabola through ``log F``). A vertex within half a fine step of b is
+       not measured; b's missing neighbour one fine step away is (the one on the
+       ``approach`` side first, so the search tends to end where the final move
+       arrives from the right side). Until both neighbours of b are within one fine
+       step.
+    3. **Estimate**: the Gaussian vertex of that final triple (a sharp focus peak is much
+       closer to a Gaussian than to a parabola at the fine step).
+
+    A best point at a travel limit is checked one fine step inward: if F is lower there,
+    the result is the limit with ``focused=False`` ("peak at travel limit").
+
+    What ``bench/autofocus.py`` measured (128 x 128 1/f texture, Sobel variance, DOF
+    0.25 mm, fine step DOF / 2, coarse step 2 DOF, 8-bit images, 2 % noise, linear blur,
+    200 trials): from starts within 10 DOF of the focus, median error 0.06 fine step,
+    95th percentile 0.11, 7.1 acquisitions on average (12 at most), against
+    hill_climb's 0.08, 0.18 and 7.9; from starts anywhere in the 40-DOF travel, the
+    95th percentile stays 0.11 fine step where hill_climb's is 58 fine steps (it climbs
+    noise in the flat tails and stops on it). The price: about 15 % more travel than
+    hill_climb from near starts, and at 5 % noise more acquisitions (8.5 against 7.6)
+    where hill_climb fails one time in eight. Better accuracy with fewer acquisitions
+    at 1-2 % noise, and no lost searches: that is why it is :data:`DEFAULT_SEARCH`.
+"""
+    + _DOC_PARAMS
+    + _DOC_EXAMPLE.format(name="bracket", extra="", acq=14)
+)
+
+scan.__doc__ = (
+    """Exhaustive scan of the whole travel at the fine step (a baseline).
+
+    Measures every fine step from the end of travel nearer the start to the other end,
+    then refines the largest value with :func:`parabolic_peak` on its two neighbours.
+    It needs ``travel / fine_step + 1`` acquisitions: raise ``max_acquisitions``.
+"""
+    + _DOC_PARAMS
+    + _DOC_EXAMPLE.format(name="scan", extra=", max_acquisitions=100", acq=100)
+)
+
+#: The searches by name.
+SEARCHES: dict[str, Callable[..., FocusResult]] = {
+    "hill_climb": hill_climb,
+    "bracket": bracket,
+    "scan": scan,
+}
+
+#: The default search (chosen by ``bench/autofocus.py``; see :func:`bracket`).
+DEFAULT_SEARCH = "bracket"
+
+
+def autofocus(
+    source: Any,
+    camera: Camera | None = None,
+    /,
+    *,
+    search: str = DEFAULT_SEARCH,
+    **params: Any,
+) -> FocusResult:
+    """Run the search named ``search`` (a key of :data:`SEARCHES`) on ``source``.
+
+    ``autofocus(stage, camera, ...)``, ``autofocus((stage, camera), ...)`` and
+    ``autofocus(image_at, travel_mm=..., ...)`` are all accepted; ``params`` are the
+    search's keyword arguments. An unknown search raises ``ValueError`` listing the
+    choices.
+
+    Examples
+    --------
+    >>> import cv2, numpy as np
+    >>> texture = np.random.default_rng(0).uniform(0, 255, (64, 64)).astype(np.float32)
+    >>> def image_at(z_mm):
+    ...     return cv2.GaussianBlur(texture, (0, 0), 0.4 + 3.0 * abs(z_mm - 1.3))
+    >>> r = autofocus(image_at, search="hill_climb", start_mm=2.5, travel_mm=(-3.0, 3.0))
+    >>> r.search, r.focused, round(r.z_mm, 1)
+    ('hill_climb', True, 1.3)
+    """
+    try:
+        fn = SEARCHES[search]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"search: unknown search {search!r}; choose one of {', '.join(sorted(SEARCHES))}"
+        ) from None
+    if camera is None:
+        return fn(source, **params)
+    return fn(source, camera, **params)
