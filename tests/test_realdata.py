@@ -78,3 +78,12 @@ def test_default_search_finds_the_best_frame_from_either_end(
     assert result.focused, result.reason
     assert round(result.z_mm) == best_frames[name], result.curve
     assert result.acquisitions < len(stack.frames) + 4
+
+
+def test_the_papers_hill_climb_stops_at_the_local_maximum(stack) -> None:  # type: ignore[no-untyped-def]
+    """Why hill climbing is not the default: from z = 0 over the button rim it stops at
+    the rim's maximum (frame 4), two frames before the best one (frame 6)."""
+    result = sweep.focus_stack(stack, window=BUTTON_RIM, start_mm=0.0, search="hill_climb")
+    assert round(result.z_mm) == 4
+    again = sweep.focus_stack(stack, window=BUTTON_RIM, start_mm=0.0, search="bracket")
+    assert round(again.z_mm) == 6
