@@ -350,7 +350,7 @@ def test_replay_station_travel_start_and_grab(tmp_path: Path) -> None:
     with pytest.raises(TravelError, match="move to z = 3.5 mm refused: the stage travel is 1 "):
         station.stage.move_z(3.5)
     assert station.stage.z_mm == 2.0  # refused before anything moved
-    with pytest.raises(InputError, match="lights layer 4, but the station has 3 LED layers"):
+    with pytest.raises(InputError, match="lights layer 4, but the replay station has 3 LED layers"):
         station.lights.apply(LightState(leds=(0, 0, 0, 100)))
 
 

@@ -13,6 +13,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from flexinspect.errors import InputError
 from flexinspect.station.lightstate import LightState
 
 
@@ -65,6 +66,44 @@ class Camera(Protocol):
     def grab(self) -> np.ndarray:
         """One grayscale frame, uint8 or uint16, shape (rows, columns)."""
         ...
+
+
+class MemoryLights:
+    """Lights whose state lives in memory (the simulated and replay backends).
+
+    ``apply`` refuses a state that lights a layer the station lacks (an input error) and
+    counts how often the state changed.
+    """
+
+    def __init__(self, n_layers: int, kind: str = "station") -> None:
+        if n_layers < 1:
+            raise ValueError("a station needs at least one LED layer")
+        self._n_layers = n_layers
+        self._kind = kind
+        self._state = LightState()
+        self.applied = 0
+        self.changes = 0
+
+    @property
+    def n_layers(self) -> int:
+        return self._n_layers
+
+    @property
+    def state(self) -> LightState:
+        return self._state
+
+    def apply(self, state: LightState) -> None:
+        if not isinstance(state, LightState):
+            raise TypeError(f"expected a LightState (got {type(state).__name__})")
+        if state.n_layers_used > self._n_layers:
+            raise InputError(
+                f"light state {state.describe()}: lights layer {state.n_layers_used}, but "
+                f"the {self._kind} has {self._n_layers} LED layers"
+            )
+        self.applied += 1
+        if state != self._state:
+            self.changes += 1
+        self._state = state
 
 
 @dataclass

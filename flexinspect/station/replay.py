@@ -15,38 +15,17 @@ import numpy as np
 
 from flexinspect.errors import InputError, TravelError
 from flexinspect.stack import Stack, open_stack
-from flexinspect.station.base import Station
-from flexinspect.station.lightstate import LightState
+from flexinspect.station.base import MemoryLights, Station
 
 DEFAULT_LAYERS = 3
 _EPS = 1e-9
 
 
-class ReplayLights:
+class ReplayLights(MemoryLights):
     """Lights whose state lives in memory; ``n_layers`` ring layers."""
 
     def __init__(self, n_layers: int = DEFAULT_LAYERS) -> None:
-        self._n_layers = n_layers
-        self._state = LightState()
-        self.changes = 0
-
-    @property
-    def n_layers(self) -> int:
-        return self._n_layers
-
-    @property
-    def state(self) -> LightState:
-        return self._state
-
-    def apply(self, state: LightState) -> None:
-        if state.n_layers_used > self._n_layers:
-            raise InputError(
-                f"light state {state.describe()} lights layer {state.n_layers_used}, but the "
-                f"station has {self._n_layers} LED layers"
-            )
-        if state != self._state:
-            self.changes += 1
-        self._state = state
+        super().__init__(n_layers, kind="replay station")
 
 
 class ReplayStage:

@@ -28,44 +28,20 @@ from typing import Any
 
 import numpy as np
 
-from flexinspect.errors import InputError, TravelError
+from flexinspect.errors import TravelError
 from flexinspect.sim.render import SceneRenderer
 from flexinspect.sim.scene import Scene, StageModel, load_scene
 from flexinspect.sim.sensor import Sensor
 from flexinspect.sim.truth import scene_truth
-from flexinspect.station.base import Station
+from flexinspect.station.base import MemoryLights, Station
 from flexinspect.station.lightstate import LightState
 
 
-class SimulatedLights:
+class SimulatedLights(MemoryLights):
     """The light sources: the last state applied, checked against the layers present."""
 
-    def __init__(self, n_layers: int, state: LightState | None = None) -> None:
-        if n_layers < 1:
-            raise ValueError("a station needs at least one LED layer")
-        self._n_layers = n_layers
-        self._state = state if state is not None else LightState()
-        self.applied = 0
-
-    @property
-    def n_layers(self) -> int:
-        return self._n_layers
-
-    @property
-    def state(self) -> LightState:
-        return self._state
-
-    def apply(self, state: LightState) -> None:
-        """Set every source to ``state``; a layer the station lacks is an input error."""
-        if not isinstance(state, LightState):
-            raise TypeError(f"expected a LightState (got {type(state).__name__})")
-        if state.n_layers_used > self._n_layers:
-            raise InputError(
-                f"light state {state.describe()}: lights layer {state.n_layers_used}, "
-                f"but the simulated station has {self._n_layers} LED layers"
-            )
-        self._state = state
-        self.applied += 1
+    def __init__(self, n_layers: int) -> None:
+        super().__init__(n_layers, kind="simulated station")
 
 
 class SimulatedStage:
