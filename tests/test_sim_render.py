@@ -36,7 +36,8 @@ def tenengrad_variance(image: np.ndarray) -> float:
 def test_backlight_gives_one_opaque_silhouette_per_part(renderer: SceneRenderer) -> None:
     img = renderer.compose(LightState.backlight_only(), 0.0)
     truth = scene_truth(renderer)["parts"]
-    assert float(img[renderer.rasters.label == 0].min()) > 150
+    stage = cv2.erode((renderer.rasters.label == 0).astype(np.uint8), np.ones((3, 3), np.uint8))
+    assert float(img[stage > 0].min()) > 150  # (pixels next to a part are partly covered)
     inside = cv2.erode((renderer.rasters.label > 0).astype(np.uint8), np.ones((5, 5), np.uint8))
     assert float(img[inside > 0].max()) < 1  # opaque: only the blurred edges see light
     n, _, stats, _ = cv2.connectedComponentsWithStats((img < 100).astype(np.uint8))
@@ -163,3 +164,37 @@ parts: [{family: chip-1206, defects: DEFECTS}]
     assert abs(w90 - h) <= 1 and abs(h90 - w) <= 1
     x2, y2, _, _ = bbox("[{kind: offset, dx_mm: 1.0, dy_mm: 0.5}]")
     assert (x2 - x, y2 - y) == (20, -10)  # rows grow with -y
+
+
+def test_edges_are_anti_aliased_by_area_coverage() -> None:
+    """With camera.supersample the silhouette's dark area is the part's area at any
+    sub-pixel position; sampled at pixel centres only, it jumps by whole pixels."""
+
+    def dark_area(supersample: int, dx: float) -> float:
+        scene, _ = parse_scene(
+            f"""
+camera: {{image_size: [240, 160], pixel_size_mm: 0.02, supersample: {supersample}}}
+illumination: {{backlight: {{falloff: 0}}}}
+parts: [{{family: chip-1206, x_mm: {dx}, rotation_deg: 7}}]
+"""
+        )
+        rend = SceneRenderer(scene)
+        img = rend.compose(LightState.backlight_only(), 0.57)
+        return float((1 - img / 230.0)[5:-5, 5:-5].sum()) * 0.02**2
+
+    offsets = np.linspace(0.0, 0.02, 5)
+    smooth = [dark_area(4, dx) for dx in offsets]
+    assert max(abs(a - 3.2 * 1.6) for a in smooth) < 0.0005  # 0.01 % of 5.12 mm^2
+    stepped = [dark_area(1, dx) for dx in offsets]
+    assert max(stepped) - min(stepped) > 2 * (max(smooth) - min(smooth))
+
+
+def test_edge_samples_follow_the_multi_jittered_pattern() -> None:
+    from flexinspect.sim.geometry import multi_jitter_offsets
+
+    ox, oy = multi_jitter_offsets(4)
+    assert len(ox) == 16
+    # one sample per cell, one per sub-column and one per sub-row
+    assert len(set(np.floor((ox + 0.5) * 4).astype(int) * 4 + np.floor((oy + 0.5) * 4))) == 16
+    assert len(set(np.floor((ox + 0.5) * 16).astype(int))) == 16
+    assert len(set(np.floor((oy + 0.5) * 16).astype(int))) == 16

@@ -418,6 +418,34 @@ def _can(
 
 
 @dataclass
+class EdgeSamples:
+    """Sub-samples of the pixels that a geometric edge crosses (area-coverage anti-aliasing).
+
+    Pixel ``i`` (at ``rows[i], cols[i]``) has ``k2`` sub-samples, stored pixel-major:
+    sample ``j`` of pixel ``i`` is element ``i * k2 + j`` of the flat arrays. The renderer
+    shades every sub-sample like a pixel and gives the pixel their mean (a box filter
+    over the pixel's footprint, linear in the radiance, so superposition still holds).
+    """
+
+    rows: np.ndarray  # intp (n,)
+    cols: np.ndarray  # intp (n,)
+    k2: int
+    x_mm: np.ndarray  # float32 (n * k2,)
+    y_mm: np.ndarray  # float32 (n * k2,)
+    height: np.ndarray  # float32 (n * k2,)
+    normal: np.ndarray  # float32 (3, n * k2)
+    material: np.ndarray  # uint8 (n * k2,)
+    label: np.ndarray  # int16 (n * k2,)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def pixel_mean(self, values: np.ndarray) -> np.ndarray:
+        """Mean of per-sample ``values`` (n * k2,) over each pixel's sub-samples, (n,)."""
+        return values.reshape(len(self.rows), self.k2).mean(axis=1, dtype=np.float32)
+
+
+@dataclass
 class SceneRasters:
     """Per-pixel geometry of a scene: everything the renderer shades."""
 
@@ -428,6 +456,7 @@ class SceneRasters:
     materials: list[str]
     x_mm: np.ndarray  # float32 (cols,), stage x of each column's centre
     y_mm: np.ndarray  # float32 (rows,), stage y of each row's centre
+    edges: EdgeSamples | None = None  # sub-samples of edge pixels (camera.supersample > 1)
 
 
 def pixel_axes(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
@@ -448,13 +477,75 @@ def stage_to_pixel(camera: CameraModel, x_mm: float, y_mm: float) -> tuple[float
     return (x_mm - cx) / p + (w - 1) / 2, -(y_mm - cy) / p + (h - 1) / 2
 
 
+def multi_jitter_offsets(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k x k sub-sample offsets (pixels, in [-0.5, 0.5)) of one pixel: (columns, rows).
+
+    The canonical arrangement of multi-jittered sampling (Chiu, Shirley and Wang 1994):
+    one sample in each of the k x k cells, and each of the k^2 sub-columns and sub-rows
+    holds exactly one sample, so an edge along a pixel axis sees k^2 coverage levels
+    (not k + 1 as with a regular grid) and a slanted one about k.
+    """
+    i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+    ox = (i + (j + 0.5) / k) / k - 0.5
+    oy = (j + (i + 0.5) / k) / k - 0.5
+    return ox.ravel().astype(np.float32), oy.ravel().astype(np.float32)
+
+
+def _part_surface(
+    place: PartPlacement,
+    geom: PartGeometry,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    materials: list[str],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The part's upper envelope at stage offsets (dx, dy) mm from its centre.
+
+    Returns covered (bool), height above the stage (mm, 0 where not covered), the
+    height's gradient along stage x and y, and the material index (into ``materials``,
+    extended as new materials appear).
+    """
+    _, _, rot = place.pose
+    c, s = math.cos(math.radians(rot)), math.sin(math.radians(rot))
+    u = (c * dx + s * dy).astype(np.float32)
+    v = (-s * dx + c * dy).astype(np.float32)
+    ph = np.full(u.shape, -np.inf, np.float32)
+    phu = np.zeros(u.shape, np.float32)
+    phv = np.zeros(u.shape, np.float32)
+    pm = np.zeros(u.shape, np.uint8)
+    for prim in geom.primitives:
+        if prim.material not in materials:
+            materials.append(prim.material)
+        mi = materials.index(prim.material)
+        mask, ht, hu, hv = prim.evaluate(u, v)
+        take = mask & (ht > ph)
+        ph[take] = ht[take]
+        phu[take] = hu[take]
+        phv[take] = hv[take]
+        pm[take] = mi
+    covered = np.isfinite(ph)
+    ph_abs = np.where(covered, ph + place.z_offset_mm, 0.0).astype(np.float32)
+    gx = (phu * c - phv * s).astype(np.float32)
+    gy = (phu * s + phv * c).astype(np.float32)
+    return covered, ph_abs, gx, gy, pm
+
+
+def _unit_normals(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    norm = np.sqrt(gx * gx + gy * gy + 1.0)
+    return np.stack([-gx / norm, -gy / norm, 1.0 / norm]).astype(np.float32)
+
+
 def rasterize(
     camera: CameraModel,
     stage_material: str,
     placements: Sequence[PartPlacement],
     parts: Sequence[PartGeometry],
 ) -> SceneRasters:
-    """Height, normals, material and part label per pixel of the whole field."""
+    """Height, normals, material and part label per pixel of the whole field.
+
+    Every pixel is sampled at its centre; with ``camera.supersample`` k > 1 the pixels
+    on a geometric edge (see :func:`edge_pixels`) are sampled again at k x k
+    multi-jittered sub-samples (:class:`EdgeSamples`) for area-coverage anti-aliasing.
+    """
     w, h = camera.image_size
     xs, ys = pixel_axes(camera)
     materials = [stage_material]
@@ -465,8 +556,7 @@ def rasterize(
     label = np.zeros((h, w), np.int16)
     p = camera.pixel_size_mm
     for k, (place, geom) in enumerate(zip(placements, parts, strict=True)):
-        x0, y0, rot = place.pose
-        c, s = math.cos(math.radians(rot)), math.sin(math.radians(rot))
+        x0, y0, _ = place.pose
         reach = math.hypot(*geom.half_extents) + 2 * p
         c0, r0 = stage_to_pixel(camera, x0 - reach, y0 + reach)
         c1, r1 = stage_to_pixel(camera, x0 + reach, y0 - reach)
@@ -476,30 +566,97 @@ def rasterize(
             continue
         dx = (xs[cs] - x0)[None, :]
         dy = (ys[rs] - y0)[:, None]
-        u = (c * dx + s * dy).astype(np.float32)
-        v = (-s * dx + c * dy).astype(np.float32)
-        ph = np.full(u.shape, -np.inf, np.float32)
-        phu = np.zeros(u.shape, np.float32)
-        phv = np.zeros(u.shape, np.float32)
-        pm = np.zeros(u.shape, np.uint8)
-        for prim in geom.primitives:
-            if prim.material not in materials:
-                materials.append(prim.material)
-            mi = materials.index(prim.material)
-            mask, ht, hu, hv = prim.evaluate(u, v)
-            take = mask & (ht > ph)
-            ph[take] = ht[take]
-            phu[take] = hu[take]
-            phv[take] = hv[take]
-            pm[take] = mi
-        covered = np.isfinite(ph)
-        ph_abs = np.where(covered, ph + place.z_offset_mm, 0.0)
+        covered, ph_abs, pgx, pgy, pm = _part_surface(place, geom, dx, dy, materials)
         win = covered & (ph_abs > height[rs, cs])
         height[rs, cs][win] = ph_abs[win]
-        gx[rs, cs][win] = (phu * c - phv * s)[win]
-        gy[rs, cs][win] = (phu * s + phv * c)[win]
+        gx[rs, cs][win] = pgx[win]
+        gy[rs, cs][win] = pgy[win]
         material[rs, cs][win] = pm[win]
         label[rs, cs][win] = k + 1
-    norm = np.sqrt(gx * gx + gy * gy + 1.0)
-    normal = np.stack([-gx / norm, -gy / norm, 1.0 / norm]).astype(np.float32)
-    return SceneRasters(height, normal, material, label, materials, xs, ys)
+    normal = _unit_normals(gx, gy)
+    edges = None
+    if camera.supersample > 1 and len(parts):
+        rr, cc = np.nonzero(edge_pixels(height, material, label, p))
+        if len(rr):
+            edges = _edge_samples(
+                camera, rr, cc, xs, ys, placements, parts, materials, camera.supersample
+            )
+    return SceneRasters(height, normal, material, label, materials, xs, ys, edges)
+
+
+def edge_pixels(
+    height: np.ndarray, material: np.ndarray, label: np.ndarray, pixel_size_mm: float
+) -> np.ndarray:
+    """Pixels whose 8-neighbourhood holds another part, another material or a depth step.
+
+    A depth step is a height difference steeper than the steepest facet the profiles
+    produce (``_MAX_SLOPE``) between neighbouring pixel centres. An edge that crosses a
+    pixel's footprint separates its centre from a neighbour's, so these are the pixels an
+    edge can cross (features thinner than a pixel excepted). Not included: shading edges
+    within one smooth surface (a narrow specular highlight on a rounded edge is still
+    sampled at pixel centres).
+    """
+    rows, cols = height.shape
+    out = np.zeros((rows, cols), bool)
+    jump = 1.5 * _MAX_SLOPE * pixel_size_mm
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = (slice(0, rows - dr), slice(max(-dc, 0), cols - max(dc, 0)))
+        b = (slice(dr, rows), slice(max(dc, 0), cols - max(-dc, 0)))
+        d = (
+            (label[a] != label[b])
+            | (material[a] != material[b])
+            | (np.abs(height[a] - height[b]) > jump * (1.414 if dr and dc else 1.0))
+        )
+        out[a] |= d
+        out[b] |= d
+    return out
+
+
+def _edge_samples(
+    camera: CameraModel,
+    rr: np.ndarray,
+    cc: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    placements: Sequence[PartPlacement],
+    parts: Sequence[PartGeometry],
+    materials: list[str],
+    k: int,
+) -> EdgeSamples:
+    p = camera.pixel_size_mm
+    ox, oy = multi_jitter_offsets(k)
+    x = (xs[cc][:, None] + ox[None, :] * p).ravel().astype(np.float32)
+    y = (ys[rr][:, None] - oy[None, :] * p).ravel().astype(np.float32)
+    n = len(x)
+    height = np.zeros(n, np.float32)
+    gx = np.zeros(n, np.float32)
+    gy = np.zeros(n, np.float32)
+    material = np.zeros(n, np.uint8)
+    label = np.zeros(n, np.int16)
+    for k_part, (place, geom) in enumerate(zip(placements, parts, strict=True)):
+        x0, y0, _ = place.pose
+        reach = math.hypot(*geom.half_extents) + 2 * p
+        near = np.flatnonzero((np.abs(x - x0) <= reach) & (np.abs(y - y0) <= reach))
+        if not len(near):
+            continue
+        covered, ph_abs, pgx, pgy, pm = _part_surface(
+            place, geom, x[near] - np.float32(x0), y[near] - np.float32(y0), materials
+        )
+        win = covered & (ph_abs > height[near])
+        idx = near[win]
+        height[idx] = ph_abs[win]
+        gx[idx] = pgx[win]
+        gy[idx] = pgy[win]
+        material[idx] = pm[win]
+        label[idx] = k_part + 1
+    return EdgeSamples(
+        rows=rr,
+        cols=cc,
+        k2=k * k,
+        x_mm=x,
+        y_mm=y,
+        height=height,
+        normal=_unit_normals(gx, gy),
+        material=material,
+        label=label,
+    )

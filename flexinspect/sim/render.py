@@ -10,12 +10,16 @@ saturation) comes after, in :class:`flexinspect.sim.sensor.Sensor`.
 
 Shading (eq. 1-10, :mod:`flexinspect.sim.optics`): the pixels of parts are shaded at full
 resolution; the flat stage plate, whose irradiance varies slowly, on a grid 8 times
-coarser, resized back. View directions are those of a pinhole at the camera's working
-distance above the optical axis; positions project orthographically (see
-:mod:`flexinspect.sim.geometry`). The lights are fixed to the station frame and the
-lens's view directions are taken at the nominal working distance, so the radiance does
-not depend on z; only the defocus does. Not modelled: shadows, inter-reflections, the
-change of magnification with z.
+coarser, resized back. Pixels crossed by a geometric edge (``camera.supersample`` k > 1,
+:class:`flexinspect.sim.geometry.EdgeSamples`) get the mean radiance of k x k
+multi-jittered sub-samples, each shaded like a pixel: area-coverage anti-aliasing, so an
+edge's position in the image is not quantised to pixel centres; the defocus layers take
+such a pixel sub-sample by sub-sample, each at its own height. View directions are
+those of a pinhole at the camera's working distance above the optical axis; positions
+project orthographically (see :mod:`flexinspect.sim.geometry`). The lights are fixed to
+the station frame and the lens's view directions are taken at the nominal working
+distance, so the radiance does not depend on z; only the defocus does. Not modelled:
+shadows, inter-reflections, the change of magnification with z.
 """
 
 from __future__ import annotations
@@ -65,8 +69,14 @@ class SceneRenderer:
         self.rasters: SceneRasters = rasterize(
             scene.camera, scene.stage.material, scene.parts, self.parts
         )
-        self.layers = height_layers(self.rasters.height, scene.camera.defocus_layer_mm)
+        edges = self.rasters.edges
+        self.layers = height_layers(
+            self.rasters.height,
+            scene.camera.defocus_layer_mm,
+            None if edges is None else (edges.rows, edges.cols, edges.height.reshape(-1, edges.k2)),
+        )
         self._radiance: dict[str, np.ndarray] = {}
+        self._edge_radiance: dict[str, np.ndarray | None] = {}
         self._cache: OrderedDict[tuple[str, float], np.ndarray] = OrderedDict()
         self._cache_bytes = 0
         self.cache_limit = int(cache_bytes)
@@ -105,12 +115,25 @@ class SceneRenderer:
             raise KeyError(f"unknown source {source!r} (sources: {', '.join(self.sources)})")
         img = self._radiance.get(source)
         if img is None:
-            img = self._shade_source(source)
+            img, samples = self._shade_source(source)
             img.setflags(write=False)
             self._radiance[source] = img
+            self._edge_radiance[source] = samples
         return img
 
-    def _shade_source(self, source: str) -> np.ndarray:
+    def edge_radiance(self, source: str) -> np.ndarray | None:
+        """Radiance (n, k2) of the sub-samples of the anti-aliased edge pixels, or None."""
+        self.radiance(source)
+        return self._edge_radiance[source]
+
+    def _edge_mean(self, out: np.ndarray, samples: np.ndarray) -> np.ndarray:
+        """Write the edge pixels' mean of ``samples`` (n * k2,) into ``out``; (n, k2)."""
+        e = self.rasters.edges
+        assert e is not None
+        out[e.rows, e.cols] = e.pixel_mean(samples)
+        return samples.reshape(len(e), e.k2)
+
+    def _shade_source(self, source: str) -> tuple[np.ndarray, np.ndarray | None]:
         if source == BACKLIGHT:
             return self._backlight()
         if source == PROJECTOR:
@@ -156,7 +179,20 @@ class SceneRenderer:
                 t.k_g[mi],
                 sources,
             )
-        return out
+        e = r.edges
+        if e is None:
+            return out, None
+        # Anti-aliased edge pixels: the mean radiance of their sub-samples.
+        samples = shade(
+            (e.x_mm, e.y_mm, e.height),
+            (e.normal[0], e.normal[1], e.normal[2]),
+            self._view(e.x_mm, e.y_mm, e.height),
+            t.k_diff[e.material],
+            t.k_spec[e.material],
+            t.k_g[e.material],
+            sources,
+        )
+        return out, self._edge_mean(out, samples)
 
     def _coarse_axes(self) -> tuple[np.ndarray, np.ndarray]:
         # Sample where cv2.resize (INTER_LINEAR, half-pixel centres) will read them back.
@@ -170,7 +206,7 @@ class SceneRenderer:
         y = r.y_mm[0] - jr * p
         return x.astype(np.float32), y.astype(np.float32)
 
-    def _backlight(self) -> np.ndarray:
+    def _backlight(self) -> tuple[np.ndarray, np.ndarray | None]:
         """The stage is translucent and lit from below; parts are opaque silhouettes."""
         bl = self.scene.illumination.backlight
         cam = self.scene.camera
@@ -180,14 +216,43 @@ class SceneRenderer:
         cx, cy = cam.center_mm
         rho2 = ((r.x_mm[None, :] - cx) ** 2 + (r.y_mm[:, None] - cy) ** 2) / half_diag**2
         img = bl.radiance * (1.0 - bl.falloff * rho2)
-        return np.where(r.label == 0, img, 0.0).astype(np.float32)
+        out = np.where(r.label == 0, img, 0.0).astype(np.float32)
+        e = r.edges
+        if e is None:
+            return out, None
+        # The sub-samples of an edge pixel on the bare stage see the backlight.
+        samples = np.repeat(img[e.rows, e.cols].astype(np.float32), e.k2) * (e.label == 0)
+        return out, self._edge_mean(out, samples.astype(np.float32))
 
-    def _projector(self) -> np.ndarray:
+    def _projector(self) -> tuple[np.ndarray, np.ndarray | None]:
         """A random binary texture projected along ``angle_deg`` from the vertical.
 
         The texture is fixed to the projector, so a surface at height h sees it shifted
         by h tan(angle) along x (the parallax that lets the texture follow the surface).
         """
+        r = self.rasters
+        X = np.broadcast_to(r.x_mm[None, :], r.height.shape)
+        Y = np.broadcast_to(r.y_mm[:, None], r.height.shape)
+        out = self._projected(X, Y, r.height, (r.normal[0], r.normal[1], r.normal[2]), r.material)
+        e = r.edges
+        if e is None:
+            return out, None
+        samples = self._projected(
+            e.x_mm, e.y_mm, e.height, (e.normal[0], e.normal[1], e.normal[2]), e.material
+        )
+        return out, self._edge_mean(out, samples)
+
+    def _projected(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        height: np.ndarray,
+        normal: tuple[np.ndarray, np.ndarray, np.ndarray],
+        material: np.ndarray,
+    ) -> np.ndarray:
+        """The projector's radiance at stage points (x, y, height) of the given normals."""
+        from flexinspect.sim.optics import reflectance
+
         pr = self.scene.illumination.projector
         r = self.rasters
         t = self._table
@@ -195,31 +260,29 @@ class SceneRenderer:
         x0, x1, y0, y1 = self.scene.camera.field_mm
         tan = math.tan(math.radians(pr.angle_deg))
         top = float(r.height.max())
+        if r.edges is not None and len(r.edges):
+            top = max(top, float(r.edges.height.max()))
         nx = math.ceil((x1 - x0 + top * tan) / pr.period_mm) + 2
         ny = math.ceil((y1 - y0) / pr.period_mm) + 2
         cells = (rng.random((ny, nx)) < pr.fill).astype(np.float32)
-        xs = r.x_mm[None, :] - r.height * tan - (x0 - top * tan)
-        ys = np.broadcast_to(r.y_mm[:, None] - y0, r.height.shape)
+        xs = x - height * tan - (x0 - top * tan)
+        ys = y - y0
         ix = np.clip((xs / pr.period_mm).astype(np.int32), 0, nx - 1)
         iy = np.clip((ys / pr.period_mm).astype(np.int32), 0, ny - 1)
         pattern = cells[iy, ix]
         ang = math.radians(pr.angle_deg)
         light = (
-            np.full(r.height.shape, -math.sin(ang), np.float32),
-            np.zeros(r.height.shape, np.float32),
-            np.full(r.height.shape, math.cos(ang), np.float32),
+            np.full(height.shape, -math.sin(ang), np.float32),
+            np.zeros(height.shape, np.float32),
+            np.full(height.shape, math.cos(ang), np.float32),
         )
-        X = np.broadcast_to(r.x_mm[None, :], r.height.shape)
-        Y = np.broadcast_to(r.y_mm[:, None], r.height.shape)
-        from flexinspect.sim.optics import reflectance
-
         refl = reflectance(
-            (r.normal[0], r.normal[1], r.normal[2]),
+            normal,
             light,
-            self._view(X, Y, r.height),
-            t.k_diff[r.material],
-            t.k_spec[r.material],
-            t.k_g[r.material],
+            self._view(x, y, height),
+            t.k_diff[material],
+            t.k_spec[material],
+            t.k_g[material],
         )
         return (pr.irradiance * pattern * refl).astype(np.float32)
 
@@ -238,7 +301,9 @@ class SceneRenderer:
         if img is not None:
             self._cache.move_to_end(key)
             return img
-        img = defocus(self.radiance(source), self.layers, self.sigmas(z_mm))
+        img = defocus(
+            self.radiance(source), self.layers, self.sigmas(z_mm), self.edge_radiance(source)
+        )
         img.setflags(write=False)
         self._cache[key] = img
         self._cache_bytes += img.nbytes

@@ -69,6 +69,12 @@ class CameraModel(_Strict):
     defocus_layer_mm: Positive = Field(
         0.1, description="height step of the layers that defocus blurs separately"
     )
+    supersample: Annotated[int, Field(ge=1, le=16)] = Field(
+        4,
+        description="area-coverage anti-aliasing: pixels on a geometric edge (part, "
+        "material or depth boundary) are shaded at k x k sub-samples (a multi-jittered "
+        "pattern) and averaged; 1 samples every pixel at its centre only",
+    )
 
     @property
     def blur_per_mm_value(self) -> float:
