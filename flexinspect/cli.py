@@ -176,6 +176,60 @@ def curve(
         click.echo(f"plot written to {plot}")
 
 
+@main.command()
+@click.argument("recipes", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--simulate", "scene", help="Run on the simulated station of a SCENE file.")
+@click.option("--replay", "stack", help="Run on a recorded STACK.")
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Where to write the JSON report.",
+)
+@click.option(
+    "--images",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write per chip the focused window, an overlay and the focus curve.",
+)
+@click.option("--quiet", is_flag=True, help="No progress lines on stderr.")
+@click.pass_context
+def run(
+    ctx: click.Context,
+    recipes: Sequence[str],
+    scene: str | None,
+    stack: str | None,
+    out: Path,
+    images: Path | None,
+    quiet: bool,
+) -> None:
+    """Inspect every part with the RECIPE files (the paper's Fig. 10) and write a report."""
+    from flexinspect.job import run_job
+    from flexinspect.report import Source
+    from flexinspect.station import open as stations
+
+    if (scene is None) == (stack is None):
+        raise click.UsageError("give exactly one of --simulate SCENE or --replay STACK")
+    if scene is not None:
+        source = Source(kind="simulate", path=scene)
+        opener = lambda: stations.open_simulated(scene)  # noqa: E731
+    else:
+        assert stack is not None
+        source = Source(kind="replay", path=stack)
+        opener = lambda: stations.open_replay(stack)  # noqa: E731
+    progress = None if quiet else (lambda line: click.echo(line, err=True))
+    result = run_job(list(recipes), opener, source, out, images=images, progress=progress)
+    summary = result.report.summary
+    if not quiet:
+        click.echo(
+            f"{summary.total} chip(s): {summary.passed} pass, {summary.failed} fail, "
+            f"{summary.error} error; report written to {result.path}",
+            err=True,
+        )
+        if result.report.message:
+            click.echo(result.report.message, err=True)
+    ctx.exit(result.exit_code)
+
+
 @main.group()
 def recipe() -> None:
     """Recipes: one YAML file per chip family."""
@@ -219,7 +273,7 @@ def recipe_check(ctx: click.Context, recipes: Sequence[str], layers: int) -> Non
         ctx.exit(EXIT_INPUT)
 
 
-SCHEMAS = ("recipe", "stack", "scene")
+SCHEMAS = ("recipe", "report", "stack", "scene")
 
 
 @main.command()
@@ -235,6 +289,10 @@ def json_schema(what: str) -> dict[str, Any]:
         from flexinspect.recipe import recipe_json_schema
 
         return recipe_json_schema()
+    if what == "report":
+        from flexinspect.report import report_json_schema
+
+        return report_json_schema()
     if what == "stack":
         from flexinspect.stack import stack_json_schema
 

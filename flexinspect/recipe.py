@@ -134,6 +134,11 @@ class Autofocus(_Model):
     fine_step_mm: PositiveFloat = 0.1
     travel_mm: tuple[float, float] | None = Field(None, description="Default: the stage's.")
     max_acquisitions: Annotated[int, Field(ge=3)] = 40
+    region: Literal["leads", "window"] = Field(
+        "leads",
+        description="Focus on the nominal place of one row of leads (or one terminal), or "
+        "on the whole window (the paper).",
+    )
 
     @field_validator("lights")
     @classmethod
@@ -189,6 +194,11 @@ class Illumination(_Model):
     w: PositiveFloat = Field(100.0, description="Scale factor of eq. 17.")
     region: Literal["window", "leads"] = Field(
         "leads", description="Score the whole window, or a mask of where the leads should be."
+    )
+    verify: bool = Field(
+        True,
+        description="Measure the leads under the candidates in order of quality and keep "
+        "the best one on which every lead is found.",
     )
 
     @model_validator(mode="after")

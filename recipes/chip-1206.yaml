@@ -16,8 +16,8 @@ segmentation:
 autofocus:
   lights: {leds: [100, 100, 100]}
   measure: sobel_variance
-  coarse_step_mm: 0.5
-  fine_step_mm: 0.1
+  coarse_step_mm: 0.8
+  fine_step_mm: 0.2
   max_acquisitions: 40
 illumination:
   candidates: {on_off: all}
@@ -28,9 +28,13 @@ inspection:
     layout: two-terminal
     count: 2
     per_side: 1
-    width_mm: {min: 1.45, nom: 1.60, max: 1.75}
+    # seen from above: the rounded edges of a termination reflect away from the camera,
+    # so its bright width reads up to ~0.2 mm under the body width
+    width_mm: {min: 1.35, nom: 1.60, max: 1.75}
     length_mm: {min: 0.25, nom: 0.50, max: 0.75}
     max_offset_mm: 0.15
   body:
     length_mm: {min: 3.00, nom: 3.20, max: 3.40}
-    width_mm: {min: 1.45, nom: 1.60, max: 1.75}
+    # seen from above: the rounded edges of a termination reflect away from the camera,
+    # so its bright width reads up to ~0.2 mm under the body width
+    width_mm: {min: 1.35, nom: 1.60, max: 1.75}

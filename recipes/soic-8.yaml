@@ -16,8 +16,8 @@ segmentation:
 autofocus:
   lights: {leds: [100, 100, 100]}   # the paper: all layers on
   measure: sobel_variance
-  coarse_step_mm: 0.5
-  fine_step_mm: 0.1
+  coarse_step_mm: 0.8
+  fine_step_mm: 0.2
   max_acquisitions: 40
 illumination:
   candidates: {on_off: all}

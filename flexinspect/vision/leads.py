@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -330,10 +331,13 @@ def lead_mask(
     *,
     margin_px: float = 2,
     axis: Axis = "long",
+    sides: Collection[str] | None = None,
+    outer_fraction: float = 1.0,
 ) -> np.ndarray:
     """Where the leads should be: a boolean mask of the nominal lead rectangles.
 
-    Used to score the illumination on the leads only (eq. 17 on a mask).
+    Used to score the illumination on the leads only (eq. 17 on a mask), and, with
+    ``sides``, to focus on one row of leads.
 
     Parameters
     ----------
@@ -354,6 +358,11 @@ def lead_mask(
         Grown on every side of each rectangle.
     axis : {"long", "u"}
         What ``angle_deg`` is the angle of.
+    sides : collection of str, optional
+        Only the leads on these sides (names of :attr:`LeadGeometry.sides`).
+    outer_fraction : float
+        Keep only this outer fraction of each lead's length, toward its tip (e.g. 0.5:
+        the foot of a gull-wing lead, the part that lies on the pad).
 
     Returns
     -------
@@ -373,8 +382,15 @@ def lead_mask(
     p = pixel_size_mm
     mask = np.zeros(shape, np.uint8)
     half_w = geometry.lead_width_mm / 2 / p + margin_px
+    if not 0 < outer_fraction <= 1:
+        raise ValueError(f"outer_fraction: expected 0 < f <= 1 (got {outer_fraction})")
+    if sides is not None and not set(sides) <= set(geometry.sides):
+        raise ValueError(f"sides: expected some of {geometry.sides}, got {sorted(sides)}")
     for side, _, across in geometry.nominal_leads():
+        if sides is not None and side not in sides:
+            continue
         for s0, s1 in _nominal_ranges(geometry):
+            s0 = s1 - outer_fraction * (s1 - s0)
             a0, a1 = across / p - half_w, across / p + half_w
             lo, hi = s0 / p - margin_px, s1 / p + margin_px
             a = np.array([a0, a1, a1, a0])

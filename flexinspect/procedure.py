@@ -1,0 +1,578 @@
+"""The inspection procedure of Roh et al. 2002, Fig. 10, over Lights, Stage and Camera.
+
+1. **Segment**: backlight only; binarize (Ridler-Calvard by default), blob analysis,
+   one window per object plus a margin; match each blob to a recipe by its silhouette.
+2. **Autofocus** each window with its recipe's light state, measure and search.
+3. **Adjust illumination**: at the focused z, grab every candidate light state, rate it
+   by the binarization quality of eq. 17 on the window (or on where the leads should
+   be), keep the best.
+4. **Inspect** the leads in the best image: count per side, width, length, pitch, bent
+   leads, body size, each against the recipe.
+5. Next window; the caller writes the report.
+
+The procedure takes the station's three interfaces and never knows which backend it
+runs on. Chips are appended to the report as they are done, so a fault or Ctrl-C in a
+later chip loses nothing already measured.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from flexinspect.recipe import LoadedRecipe, Recipe
+from flexinspect.report import (
+    BodyReport,
+    CandidateReport,
+    ChipReport,
+    FocusReport,
+    IlluminationReport,
+    LeadReport,
+    LeadsReport,
+    Report,
+    SegmentationReport,
+    Stats,
+    Summary,
+)
+from flexinspect.station.base import Station
+from flexinspect.station.lightstate import LightState
+from flexinspect.vision import autofocus as af
+from flexinspect.vision import leads as vl
+from flexinspect.vision.focus import crop_window
+from flexinspect.vision.illumination import binarization_quality
+from flexinspect.vision.segment import Blob, segment
+
+Progress = Callable[[str], None]
+
+
+@dataclass
+class ChipArtifacts:
+    """What a chip leaves besides its report entry: images for people to look at."""
+
+    chip: ChipReport
+    best_image: np.ndarray | None = None
+    measurement: Any = None
+    focus_curve: list[tuple[float, float]] = field(default_factory=list)
+
+
+ChipSink = Callable[[ChipArtifacts], None]
+
+
+@dataclass(frozen=True)
+class Match:
+    recipe: LoadedRecipe | None
+    score: float
+    reason: str
+
+
+def match_recipe(blob: Blob, recipes: list[LoadedRecipe], pixel_size_mm: float) -> Match:
+    """The recipe whose silhouette fits ``blob`` best, or None with the reason.
+
+    A recipe fits when both sides of the blob's minimum-area rectangle are within the
+    recipe's tolerance of its silhouette; among those the smallest relative deviation
+    wins.
+    """
+    length = blob.length_px * pixel_size_mm
+    width = blob.width_px * pixel_size_mm
+    best: tuple[float, LoadedRecipe] | None = None
+    closest: tuple[float, LoadedRecipe] | None = None
+    for item in recipes:
+        sil = item.recipe.silhouette
+        score = max(abs(length - sil.length_mm), abs(width - sil.width_mm)) / sil.tolerance_mm
+        if closest is None or score < closest[0]:
+            closest = (score, item)
+        if score <= 1.0 and (best is None or score < best[0]):
+            best = (score, item)
+    if best is not None:
+        return Match(best[1], best[0], "")
+    what = f"silhouette {length:.2f} x {width:.2f} mm matches no recipe"
+    if closest is not None:
+        sil = closest[1].recipe.silhouette
+        what += (
+            f" (closest: {closest[1].family}, {sil.length_mm:g} x {sil.width_mm:g} mm "
+            f"+- {sil.tolerance_mm:g})"
+        )
+    return Match(None, float("inf") if closest is None else closest[0], what)
+
+
+def lead_geometry(recipe: Recipe) -> vl.LeadGeometry:
+    """The nominal lead geometry of a recipe, for :mod:`flexinspect.vision.leads`."""
+    leads = recipe.inspection.leads
+    body = recipe.inspection.body
+    sil = recipe.silhouette
+    if body is not None:
+        body_length, body_width = body.length_mm.nom, body.width_mm.nom
+    elif leads.layout == "two-terminal":
+        body_length, body_width = sil.length_mm, sil.width_mm
+    else:
+        body_length, body_width = sil.width_mm, sil.length_mm - 2 * leads.length_mm.nom
+    return vl.LeadGeometry(
+        layout="two-terminal" if leads.layout == "two-terminal" else "dual",
+        per_side=leads.per_side,
+        pitch_mm=leads.pitch_mm.nom if leads.pitch_mm is not None else None,
+        lead_width_mm=leads.width_mm.nom,
+        lead_length_mm=leads.length_mm.nom,
+        body_length_mm=body_length,
+        body_width_mm=body_width,
+    )
+
+
+class Procedure:
+    """Runs Fig. 10 on a station for a set of recipes."""
+
+    def __init__(
+        self,
+        station: Station,
+        recipes: list[LoadedRecipe],
+        *,
+        progress: Progress | None = None,
+        chip_sink: ChipSink | None = None,
+    ) -> None:
+        if not recipes:
+            raise ValueError("recipes: at least one recipe is needed")
+        self.station = station
+        self.recipes = recipes
+        self.progress = progress or (lambda _line: None)
+        self.chip_sink = chip_sink
+        self.kernel_s: dict[str, float] = {}
+        self._grabs = 0
+        self._shape: tuple[int, int] | None = None
+
+    # -- the station, counted -----------------------------------------------------------
+
+    def _grab(self) -> np.ndarray:
+        self._grabs += 1
+        return self.station.camera.grab()
+
+    def _apply(self, state: LightState) -> None:
+        if state != self.station.lights.state:
+            self.station.lights.apply(state)
+
+    # -- the run ------------------------------------------------------------------------
+
+    def run(self, report: Report) -> Report:
+        """Fill ``report`` with the segmentation and one chip after another.
+
+        Exceptions propagate (the caller writes the report, marked interrupted); the
+        chips done so far are already in ``report.chips``.
+        """
+        t0 = time.perf_counter()
+        durations = report.durations_s
+        blobs = self._segment(report)
+        durations["segment"] = time.perf_counter() - t0
+        for k, blob in enumerate(blobs, start=1):
+            chip = self._chip(k, len(blobs), blob)
+            report.chips.append(chip.chip)
+            report.summary = Summary.of(report.chips)
+            for step, seconds in chip.chip.durations_s.items():
+                durations[step] = durations.get(step, 0.0) + seconds
+            if self.chip_sink is not None:
+                t_io = time.perf_counter()
+                self.chip_sink(chip)
+                durations["images"] = durations.get("images", 0.0) + time.perf_counter() - t_io
+        if not blobs:
+            report.message = "no object found in the backlight image"
+        durations["procedure"] = time.perf_counter() - t0
+        report.summary = Summary.of(report.chips)
+        return report
+
+    def _segment(self, report: Report) -> list[Blob]:
+        seg = self.recipes[0].recipe.segmentation
+        ps = self.station.pixel_size_mm
+        self._apply(seg.lights)
+        if seg.z_mm is not None:
+            self.station.stage.move_z(seg.z_mm)
+        image = self._grab()
+        self._shape = (int(image.shape[0]), int(image.shape[1]))
+        min_area = min(r.recipe.segmentation.min_area_mm2 for r in self.recipes)
+        max_area = max(r.recipe.segmentation.max_area_mm2 for r in self.recipes)
+        margin = max(r.recipe.segmentation.margin_mm for r in self.recipes)
+        t = time.perf_counter()
+        result = segment(
+            image,
+            seg.threshold,
+            polarity=seg.polarity,
+            min_area_px=max(1, int(min_area / ps**2)),
+            max_area_px=int(max_area / ps**2) + 1,
+            margin_px=round(margin / ps),
+            open_px=seg.morphology.open_px,
+            close_px=seg.morphology.close_px,
+        )
+        self.kernel_s["segment"] = time.perf_counter() - t
+        report.segmentation = SegmentationReport(
+            threshold=result.threshold,
+            lights=seg.lights.to_dict(),
+            z_mm=self.station.stage.z_mm,
+            blobs=len(result.blobs),
+            rejected=[
+                {"bbox_px": list(bbox), "area_mm2": area * ps**2, "reason": why}
+                for bbox, area, why in result.rejected
+            ],
+        )
+        self.progress(f"segmented {len(result.blobs)} object(s) (threshold {result.threshold:.1f})")
+        return result.blobs
+
+    def _chip(self, k: int, n: int, blob: Blob) -> ChipArtifacts:
+        ps = self.station.pixel_size_mm
+        grabs0 = self._grabs
+        match = match_recipe(blob, self.recipes, ps)
+        chip = ChipReport(
+            id=k,
+            family=match.recipe.family if match.recipe else None,
+            bbox_px=blob.bbox_px,
+            window_px=blob.window_px,
+            centroid_px=blob.centroid_px,
+            area_mm2=blob.area_px * ps**2,
+            silhouette_mm=(blob.length_px * ps, blob.width_px * ps),
+            angle_deg=blob.angle_deg,
+            touches_border=blob.touches_border,
+            verdict="error",
+        )
+        art = ChipArtifacts(chip=chip)
+        if blob.touches_border:
+            chip.failures.append("touches the image border: not inspected")
+        elif match.recipe is None:
+            chip.failures.append(match.reason)
+        else:
+            self._inspect_chip(art, blob, match.recipe)
+        chip.acquisitions = self._grabs - grabs0
+        self.progress(_progress_line(k, n, chip))
+        return art
+
+    def _inspect_chip(self, art: ChipArtifacts, blob: Blob, item: LoadedRecipe) -> None:
+        chip = art.chip
+        recipe = item.recipe
+        times = chip.durations_s
+        # 2. autofocus
+        t = time.perf_counter()
+        geometry = lead_geometry(recipe)
+        focus_window = self._focus_window(recipe, blob, geometry)
+        focus = self._focus(recipe, focus_window)
+        times["focus"] = time.perf_counter() - t
+        chip.focus = FocusReport(
+            window_px=focus_window,
+            z_mm=focus.z_mm,
+            measure=focus.measure,
+            search=focus.search,
+            acquisitions=focus.acquisitions,
+            curve=[(float(z), float(v)) for z, v in focus.curve],
+            travel_mm=focus.travel_mm,
+            reversals=focus.reversals,
+            confidence=focus.confidence,
+            focused=focus.focused,
+            reason=focus.reason,
+        )
+        art.focus_curve = chip.focus.curve
+        # 3. illumination
+        t = time.perf_counter()
+        best_image, illum, measurement = self._illuminate(recipe, blob, geometry)
+        times["illumination"] = time.perf_counter() - t
+        chip.illumination = illum
+        art.best_image = best_image
+        # 4. inspection
+        t = time.perf_counter()
+        if measurement is None:
+            measurement = self._measure(best_image, blob, geometry)
+        art.measurement = measurement
+        failures, notes = judge(recipe, measurement)
+        times["inspect"] = time.perf_counter() - t
+        chip.leads = leads_report(recipe, measurement)
+        chip.body = BodyReport(
+            length_mm=measurement.body_length_mm,
+            width_mm=measurement.body_width_mm,
+            angle_deg=measurement.angle_deg,
+        )
+        if not focus.focused:
+            failures.insert(0, f"not in focus: {focus.reason or 'no significant peak'}")
+        chip.failures.extend(failures)
+        chip.notes.extend(notes)
+        if not focus.focused:
+            chip.verdict = "error"
+        else:
+            chip.verdict = "fail" if failures else "pass"
+
+    def _measure(
+        self, image: np.ndarray, blob: Blob, geometry: vl.LeadGeometry
+    ) -> vl.LeadMeasurement:
+        t = time.perf_counter()
+        measurement = vl.measure_leads(
+            image,
+            geometry,
+            blob.centroid_px,
+            blob.angle_deg,
+            self.station.pixel_size_mm,
+            window=blob.window_px,
+            full_scale=self.station.saturation,
+        )
+        self.kernel_s["inspect"] = self.kernel_s.get("inspect", 0.0) + time.perf_counter() - t
+        return measurement
+
+    def _focus_window(
+        self, recipe: Recipe, blob: Blob, geometry: vl.LeadGeometry
+    ) -> tuple[int, int, int, int]:
+        """The window to focus on: the blob's, or the nominal place of one row of leads
+        (one terminal) with a margin, so that the leads, not the body top, are sharp."""
+        if recipe.autofocus.region == "window" or self._shape is None:
+            return blob.window_px
+        ps = self.station.pixel_size_mm
+        margin = max(3.0, 0.25 * min(geometry.lead_width_mm, geometry.lead_length_mm) / ps)
+        mask = vl.lead_mask(
+            self._shape,
+            geometry,
+            blob.centroid_px,
+            blob.angle_deg,
+            ps,
+            margin_px=margin,
+            sides=[geometry.sides[0]],
+            # a gull-wing lead rises to the body: focus on its foot, which lies on the pad
+            outer_fraction=0.5 if geometry.layout == "dual" else 1.0,
+        )
+        x, y, w, h = cv2.boundingRect(mask.astype(np.uint8))
+        if w < 8 or h < 8:
+            return blob.window_px
+        return (int(x), int(y), int(w), int(h))
+
+    def _focus(self, recipe: Recipe, window: tuple[int, int, int, int]) -> af.FocusResult:
+        cfg = recipe.autofocus
+        stage = self.station.stage
+        self._apply(cfg.lights)
+        travel = cfg.travel_mm or stage.travel_mm
+        lo, hi = stage.travel_mm
+        travel = (max(travel[0], lo), min(travel[1], hi))
+        start = cfg.start_mm if cfg.start_mm is not None else stage.z_mm
+        start = min(max(start, travel[0]), travel[1])
+        camera = _CountingCamera(self)
+        t = time.perf_counter()
+        result = af.autofocus(
+            stage,
+            camera,
+            search=cfg.search,
+            measure=cfg.measure,
+            window=window,
+            start_mm=start,
+            coarse_step_mm=cfg.coarse_step_mm,
+            fine_step_mm=cfg.fine_step_mm,
+            travel_mm=travel,
+            max_acquisitions=cfg.max_acquisitions,
+        )
+        self.kernel_s["focus"] = self.kernel_s.get("focus", 0.0) + time.perf_counter() - t
+        return result
+
+    def _illuminate(
+        self, recipe: Recipe, blob: Blob, geometry: vl.LeadGeometry
+    ) -> tuple[np.ndarray, IlluminationReport, vl.LeadMeasurement | None]:
+        """Grab every candidate at the focused z and rate it by eq. 17.
+
+        With ``verify`` (the default) the candidates are then measured in order of
+        quality until one shows every lead the recipe expects; that one is chosen (else
+        the one that showed the most). The paper's criterion alone can prefer a state
+        that binarizes the part well but not its leads (a white chip body as bright as
+        its terminations); the measurement settles it.
+        """
+        cfg = recipe.illumination
+        ps = self.station.pixel_size_mm
+        window = blob.window_px
+        mask = None
+        if cfg.region == "leads" and self._shape is not None:
+            x, y, w, h = window
+            margin = max(2.0, 0.5 * min(geometry.lead_width_mm, geometry.lead_length_mm) / ps)
+            full = vl.lead_mask(self._shape, geometry, blob.centroid_px, blob.angle_deg, ps,
+                                margin_px=margin)  # fmt: skip
+            mask = full[y : y + h, x : x + w]
+            if not mask.any():
+                mask = None
+        scored: list[tuple[float, LightState, np.ndarray, CandidateReport]] = []
+        for state in cfg.states(self.station.lights.n_layers):
+            self._apply(state)
+            image = self._grab()
+            t = time.perf_counter()
+            q = binarization_quality(
+                crop_window(image, window), mask, w=cfg.w, full_scale=self.station.saturation
+            )
+            self.kernel_s["illumination"] = (
+                self.kernel_s.get("illumination", 0.0) + time.perf_counter() - t
+            )
+            report = CandidateReport(
+                lights=state.to_dict(),
+                quality=q.q,
+                h_w=q.h_w,
+                h_b=q.h_b,
+                sigma_w=q.sigma_w,
+                sigma_b=q.sigma_b,
+                threshold=q.threshold,
+            )
+            scored.append((q.q, state, image, report))
+        order = sorted(range(len(scored)), key=lambda i: -scored[i][0])
+        chosen = order[0]
+        measurement: vl.LeadMeasurement | None = None
+        if cfg.verify:
+            best_count = -1
+            for i in order:
+                m = self._measure(scored[i][2], blob, geometry)
+                scored[i][3].leads_found = m.count
+                if m.count > best_count:
+                    chosen, measurement, best_count = i, m, m.count
+                if m.count >= geometry.n_leads:
+                    break
+        q_best, state, image, _ = scored[chosen]
+        illum = IlluminationReport(
+            chosen=state.to_dict(),
+            quality=q_best,
+            region="leads" if mask is not None else "window",
+            candidates=[c for _, _, _, c in scored],
+        )
+        return image, illum, measurement
+
+
+class _CountingCamera:
+    """The station's camera, counted by the procedure."""
+
+    def __init__(self, procedure: Procedure) -> None:
+        self._procedure = procedure
+
+    def grab(self) -> np.ndarray:
+        return self._procedure._grab()
+
+
+def judge(recipe: Recipe, m: Any) -> tuple[list[str], list[str]]:
+    """Compare a lead measurement with the recipe: (failures, notes).
+
+    Each finding has a category of :data:`flexinspect.recipe.FAILURES`; those the
+    recipe's ``fail_on`` lists are failures, the others notes.
+    """
+    spec = recipe.inspection
+    leads = spec.leads
+    findings: list[tuple[str, str]] = []
+    for miss in m.missing:
+        findings.append(("missing_lead", f"lead {miss[0]}{miss[1]} missing"))
+    for extra in m.extra:
+        findings.append(
+            ("extra_lead", f"extra lead on side {extra.side} at {_xy(extra.center_mm)} mm")
+        )
+    for lead in m.leads:
+        name = f"lead {lead.side}{lead.index}"
+        if not leads.width_mm.contains(lead.width_mm):
+            findings.append(
+                (
+                    "width",
+                    f"{name} width {lead.width_mm:.3f} mm outside {leads.width_mm.describe()}",
+                )
+            )
+        if not leads.length_mm.contains(lead.length_mm):
+            findings.append(
+                (
+                    "length",
+                    f"{name} length {lead.length_mm:.3f} mm outside {leads.length_mm.describe()}",
+                )
+            )
+        worst = max(abs(lead.offset_mm), abs(lead.row_offset_mm))
+        if worst > leads.max_offset_mm:
+            findings.append(
+                (
+                    "bent_lead",
+                    f"{name} bent: {worst:.3f} mm off its nominal place (max "
+                    f"{leads.max_offset_mm:g} mm)",
+                )
+            )
+    if leads.pitch_mm is not None:
+        for side, a, b, pitch in neighbour_pitches(m.leads):
+            if not leads.pitch_mm.contains(pitch):
+                findings.append(
+                    (
+                        "pitch",
+                        f"pitch {pitch:.3f} mm between leads {side}{a} and {side}{b} outside "
+                        f"{leads.pitch_mm.describe()}",
+                    )
+                )
+    if spec.body is not None:
+        for label, value, tol in (
+            ("length", m.body_length_mm, spec.body.length_mm),
+            ("width", m.body_width_mm, spec.body.width_mm),
+        ):
+            if value is not None and not tol.contains(value):
+                findings.append(("body", f"body {label} {value:.3f} mm outside {tol.describe()}"))
+    failures = [text for cat, text in findings if cat in spec.fail_on]
+    notes = [text for cat, text in findings if cat not in spec.fail_on]
+    return failures, notes
+
+
+def neighbour_pitches(leads: list[Any]) -> list[tuple[str, int, int, float]]:
+    """Centre distances of neighbouring leads (consecutive nominal positions) per side."""
+    out = []
+    by_side: dict[str, list[Any]] = {}
+    for lead in leads:
+        by_side.setdefault(lead.side, []).append(lead)
+    for side, row in by_side.items():
+        row = sorted(row, key=lambda lead: lead.index)
+        for a, b in itertools.pairwise(row):
+            if b.index - a.index != 1:
+                continue
+            d = float(np.hypot(b.center_mm[0] - a.center_mm[0], b.center_mm[1] - a.center_mm[1]))
+            out.append((side, a.index, b.index, d))
+    return out
+
+
+def leads_report(recipe: Recipe, m: Any) -> LeadsReport:
+    pitches = [p for _, _, _, p in neighbour_pitches(m.leads)]
+    return LeadsReport(
+        count=len(m.leads),
+        expected=recipe.inspection.leads.count,
+        per_side=dict(m.per_side),
+        pitch_mm=Stats.of(pitches),
+        width_mm=Stats.of([lead.width_mm for lead in m.leads]),
+        length_mm=Stats.of([lead.length_mm for lead in m.leads]),
+        leads=[
+            LeadReport(
+                side=lead.side,
+                index=lead.index or 0,
+                center_px=tuple(lead.center_px),
+                center_mm=tuple(lead.center_mm),
+                width_mm=lead.width_mm,
+                length_mm=lead.length_mm,
+                offset_mm=lead.offset_mm,
+                row_offset_mm=lead.row_offset_mm,
+            )
+            for lead in m.leads
+        ],
+        missing=[{"side": s, "position": i} for s, i in m.missing],
+        extra=[
+            {"side": e.side, "center_px": list(e.center_px), "center_mm": list(e.center_mm)}
+            for e in m.extra
+        ],
+    )
+
+
+def _xy(p: Any) -> str:
+    return f"({p[0]:.2f}, {p[1]:.2f})"
+
+
+def _progress_line(k: int, n: int, chip: ChipReport) -> str:
+    head = f"chip {k}/{n} {chip.family or '(no recipe)'}: {chip.verdict}"
+    parts = []
+    if chip.focus is not None:
+        parts.append(f"z {chip.focus.z_mm:.3f} mm")
+    if chip.leads is not None:
+        parts.append(f"{chip.leads.count}/{chip.leads.expected} leads")
+        if chip.leads.pitch_mm.mean is not None:
+            parts.append(f"pitch {chip.leads.pitch_mm.mean:.3f} mm")
+    parts.append(f"{chip.acquisitions} frames")
+    tail = f" ({', '.join(parts)})" if parts else ""
+    reason = f": {chip.failures[0]}" if chip.failures else ""
+    more = f" (+{len(chip.failures) - 1} more)" if len(chip.failures) > 1 else ""
+    return head + tail + reason + more
+
+
+__all__ = [
+    "ChipArtifacts",
+    "Match",
+    "Procedure",
+    "judge",
+    "lead_geometry",
+    "match_recipe",
+]

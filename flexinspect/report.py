@@ -1,0 +1,228 @@
+"""Reports, format ``flexinspect-report/1`` (DESIGN.md, "Reports"), and their writers.
+
+One report per run: the tool, the recipes (name and sha256), the station or stack, the
+start time and durations, one entry per segmented object in segmentation order, and a
+summary of verdicts. The JSON file is written atomically (a temporary file, then a
+rename), so a reader never sees half a report; a run that is interrupted still writes
+what it measured, marked ``interrupted: true``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from flexinspect.errors import InputError
+
+SCHEMA = "flexinspect-report/1"
+Verdict = Literal["pass", "fail", "error"]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Stats(_Model):
+    """Mean, standard deviation, minimum and maximum of a list of values (mm)."""
+
+    n: int = 0
+    mean: float | None = None
+    std: float | None = None
+    min: float | None = None
+    max: float | None = None
+
+    @classmethod
+    def of(cls, values: list[float]) -> Stats:
+        if not values:
+            return cls()
+        n = len(values)
+        mean = sum(values) / n
+        var = sum((v - mean) ** 2 for v in values) / n
+        return cls(n=n, mean=mean, std=var**0.5, min=min(values), max=max(values))
+
+
+class RecipeRef(_Model):
+    family: str
+    path: str
+    sha256: str
+
+
+class Source(_Model):
+    kind: Literal["simulate", "replay", "station"]
+    path: str
+    name: str = ""
+
+
+class FocusReport(_Model):
+    window_px: tuple[int, int, int, int]
+    z_mm: float
+    measure: str
+    search: str
+    acquisitions: int
+    curve: list[tuple[float, float]]
+    travel_mm: float
+    reversals: int
+    confidence: float
+    focused: bool
+    reason: str | None = None
+
+
+class CandidateReport(_Model):
+    lights: dict[str, Any]
+    quality: float
+    leads_found: int | None = Field(None, description="When verified: leads measured.")
+    h_w: float
+    h_b: float
+    sigma_w: float
+    sigma_b: float
+    threshold: float
+
+
+class IlluminationReport(_Model):
+    chosen: dict[str, Any]
+    quality: float
+    region: Literal["window", "leads"]
+    candidates: list[CandidateReport]
+
+
+class LeadReport(_Model):
+    side: str
+    index: int
+    center_px: tuple[float, float]
+    center_mm: tuple[float, float] = Field(description="In the part frame, from its centre.")
+    width_mm: float
+    length_mm: float
+    offset_mm: float = Field(description="From the nominal position along the row.")
+    row_offset_mm: float = Field(0.0, description="From the row's fitted line.")
+
+
+class LeadsReport(_Model):
+    count: int
+    expected: int
+    per_side: dict[str, int]
+    pitch_mm: Stats
+    width_mm: Stats
+    length_mm: Stats
+    leads: list[LeadReport]
+    missing: list[dict[str, Any]] = Field(default_factory=list)
+    extra: list[dict[str, Any]] = Field(default_factory=list)
+
+
+class BodyReport(_Model):
+    length_mm: float | None = None
+    width_mm: float | None = None
+    angle_deg: float
+
+
+class ChipReport(_Model):
+    id: int
+    family: str | None
+    bbox_px: tuple[int, int, int, int]
+    window_px: tuple[int, int, int, int]
+    centroid_px: tuple[float, float]
+    area_mm2: float
+    silhouette_mm: tuple[float, float] = Field(description="Long and short side.")
+    angle_deg: float
+    touches_border: bool = False
+    focus: FocusReport | None = None
+    illumination: IlluminationReport | None = None
+    leads: LeadsReport | None = None
+    body: BodyReport | None = None
+    verdict: Verdict
+    failures: list[str] = Field(default_factory=list)
+    notes: list[str] = Field(default_factory=list, description="Findings that do not fail.")
+    durations_s: dict[str, float] = Field(default_factory=dict)
+    acquisitions: int = 0
+    round_trips: int | None = None
+    images: dict[str, str] = Field(default_factory=dict)
+
+
+class Summary(_Model):
+    total: int = 0
+    passed: int = Field(0, alias="pass")
+    failed: int = Field(0, alias="fail")
+    error: int = 0
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, serialize_by_alias=True)
+
+    @classmethod
+    def of(cls, chips: list[ChipReport]) -> Summary:
+        verdicts = [c.verdict for c in chips]
+        return cls(
+            total=len(chips),
+            passed=verdicts.count("pass"),
+            failed=verdicts.count("fail"),
+            error=verdicts.count("error"),
+        )
+
+
+class Tool(_Model):
+    name: str = "flexinspect"
+    version: str
+
+
+class SegmentationReport(_Model):
+    threshold: float
+    lights: dict[str, Any]
+    z_mm: float
+    blobs: int
+    rejected: list[dict[str, Any]] = Field(default_factory=list)
+
+
+class Report(_Model):
+    """The whole run."""
+
+    schema_: str = Field(SCHEMA, alias="schema")
+    tool: Tool
+    recipes: list[RecipeRef]
+    source: Source
+    started_at: str
+    durations_s: dict[str, float] = Field(default_factory=dict)
+    segmentation: SegmentationReport | None = None
+    chips: list[ChipReport] = Field(default_factory=list)
+    summary: Summary = Field(default_factory=Summary)
+    interrupted: bool = False
+    error: str | None = None
+    message: str | None = None
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, serialize_by_alias=True)
+
+    def to_json(self) -> str:
+        return json.dumps(self.model_dump(mode="json", by_alias=True), indent=2) + "\n"
+
+
+def report_json_schema() -> dict[str, Any]:
+    """The JSON Schema of a report, generated from :class:`Report`."""
+    schema = Report.model_json_schema(by_alias=True)
+    schema["$id"] = "https://flexinspect.invalid/schema/report-1.json"
+    schema["title"] = SCHEMA
+    return schema
+
+
+def write_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write the report ({exc.strerror or exc})") from None
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_report(report: Report, path: str | Path) -> Path:
+    """Write the report as JSON, atomically."""
+    return write_atomic(path, report.to_json())
