@@ -1,0 +1,23 @@
+"""Open a station from the CLI's choice of backend: a simulated scene, a recorded stack,
+or a station file (lights and stage over Modbus TCP, :mod:`flexinspect.station.modbus`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from flexinspect.station.base import Station
+
+
+def open_simulated(scene: str | Path) -> Station:
+    """The simulated station of a scene file (physically based renderer)."""
+    from flexinspect.station.simulated import SimulatedStation
+
+    return SimulatedStation.from_scene(scene)
+
+
+def open_replay(stack: str | Path) -> Station:
+    """A station that replays a recorded stack."""
+    from flexinspect.station.replay import replay_station
+
+    return replay_station(stack)
