@@ -271,8 +271,10 @@ class Procedure:
         art.focus_curve = chip.focus.curve
         # 3. illumination
         t = time.perf_counter()
+        measured_s = self.kernel_s.get("inspect", 0.0)
         best_image, illum, measurement = self._illuminate(recipe, blob, geometry)
-        times["illumination"] = time.perf_counter() - t
+        verify_s = self.kernel_s.get("inspect", 0.0) - measured_s  # lead measurements
+        times["illumination"] = time.perf_counter() - t - verify_s
         chip.illumination = illum
         art.best_image = best_image
         # 4. inspection
@@ -281,7 +283,7 @@ class Procedure:
             measurement = self._measure(best_image, blob, geometry)
         art.measurement = measurement
         failures, notes = judge(recipe, measurement)
-        times["inspect"] = time.perf_counter() - t
+        times["inspect"] = time.perf_counter() - t + verify_s
         chip.leads = leads_report(recipe, measurement)
         chip.body = BodyReport(
             length_mm=measurement.body_length_mm,
