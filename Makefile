@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP_RUN := $(VENV)/.installed-run
 STAMP_TEST := $(VENV)/.installed-test
 
-.PHONY: demo test lint typecheck pytest bench fixtures clean
+.PHONY: demo test bench fixtures schemas clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -46,6 +46,9 @@ bench: $(STAMP_RUN)
 
 fixtures: $(STAMP_RUN)
 	$(BIN)/python tools/make_fixture_stack.py
+
+schemas: $(STAMP_RUN)
+	$(BIN)/python tools/write_schemas.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
