@@ -230,6 +230,55 @@ def run(
     ctx.exit(result.exit_code)
 
 
+@main.command()
+@click.argument("recipes", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--simulate", "scene", help="Record the simulated station of a SCENE file.")
+@click.option(
+    "--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Stack."
+)
+@click.option("--basis", is_flag=True, help="Also one frame per single source at each focus.")
+@click.option(
+    "--report",
+    "report_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Where to write the run's report (default: STACK/report.json).",
+)
+@click.option("--overwrite", is_flag=True, help="Replace a stack already at --out.")
+@click.option("--quiet", is_flag=True, help="No progress lines on stderr.")
+@click.pass_context
+def record(
+    ctx: click.Context,
+    recipes: Sequence[str],
+    scene: str | None,
+    out: Path,
+    basis: bool,
+    report_path: Path | None,
+    overwrite: bool,
+    quiet: bool,
+) -> None:
+    """Run the procedure and record every grabbed frame into a stack for replay."""
+    from flexinspect.job import run_job
+    from flexinspect.report import Source
+    from flexinspect.station import open as stations
+
+    if scene is None:
+        raise click.UsageError("give the station to record: --simulate SCENE")
+    progress = None if quiet else (lambda line: click.echo(line, err=True))
+    result = run_job(
+        list(recipes),
+        lambda: stations.open_simulated(scene),
+        Source(kind="simulate", path=scene),
+        report_path or out / "report.json",
+        progress=progress,
+        record=out,
+        basis=basis,
+        overwrite=overwrite,
+    )
+    if not quiet:
+        click.echo(f"recorded {out}; report written to {result.path}", err=True)
+    ctx.exit(result.exit_code)
+
+
 @main.group()
 def recipe() -> None:
     """Recipes: one YAML file per chip family."""

@@ -19,7 +19,9 @@ from flexinspect import __version__
 from flexinspect.errors import FlexinspectError
 from flexinspect.procedure import ChipArtifacts, Procedure, Progress
 from flexinspect.recipe import LoadedRecipe, load_recipes
+from flexinspect.record import start_recording
 from flexinspect.report import RecipeRef, Report, Source, Tool, write_report
+from flexinspect.stack import StackWriter
 from flexinspect.station.base import Station
 from flexinspect.station.lightstate import LightState
 
@@ -57,8 +59,15 @@ def run_job(
     *,
     images: str | Path | None = None,
     progress: Progress | None = None,
+    record: str | Path | None = None,
+    basis: bool = False,
+    overwrite: bool = False,
 ) -> JobResult:
     """Run the procedure and write the report to ``out``.
+
+    With ``record``, every frame grabbed is written into a stack there (see
+    :mod:`flexinspect.record`); with ``basis`` also one frame per single source at each
+    focused z. The stack is closed (written) however the run ends.
 
     Raises the error that stopped the run (after the report is written); otherwise
     returns the report and the exit status it calls for.
@@ -69,6 +78,16 @@ def run_job(
     station = open_station()
     source.name = source.name or station.name
     report = new_report(recipes, source)
+    writer: StackWriter | None = None
+    on_focused = None
+    if record is not None:
+        try:
+            recorder, writer = start_recording(station, record, overwrite=overwrite)
+        except BaseException:
+            station.close()
+            raise
+        if basis:
+            on_focused = recorder.record_basis
     sink: Callable[[ChipArtifacts], None] | None = None
     if images is not None:
         from flexinspect.overlay import ChipImageWriter
@@ -79,7 +98,9 @@ def run_job(
 
         for item in recipes:
             check_layers(item, station.lights.n_layers)
-        procedure = Procedure(station, recipes, progress=progress, chip_sink=sink)
+        procedure = Procedure(
+            station, recipes, progress=progress, chip_sink=sink, on_focused=on_focused
+        )
         procedure.run(report)
     except KeyboardInterrupt:
         report.interrupted = True
@@ -93,6 +114,10 @@ def run_job(
         with contextlib.suppress(Exception):
             station.lights.apply(LightState())
         station.close()
+        if writer is not None and writer.frames:
+            truth = station.meta.get("truth")
+            writer.set_truth(truth if isinstance(truth, dict) else None)
+            writer.close()
         report.durations_s["total"] = time.perf_counter() - t0
         write_report(report, out)
     return JobResult(report=report, path=out, exit_code=exit_code_of(report))

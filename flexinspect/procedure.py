@@ -133,14 +133,21 @@ class Procedure:
         *,
         progress: Progress | None = None,
         chip_sink: ChipSink | None = None,
+        on_focused: Callable[[float], None] | None = None,
     ) -> None:
+        """``on_focused(z_mm)`` is called after each window's autofocus (a recorder
+        grabs its basis frames there)."""
         if not recipes:
             raise ValueError("recipes: at least one recipe is needed")
         self.station = station
         self.recipes = recipes
         self.progress = progress or (lambda _line: None)
         self.chip_sink = chip_sink
+        self.on_focused = on_focused
+        #: time in the image kernels (segmentation, focus measures, eq. 17, leads)
         self.kernel_s: dict[str, float] = {}
+        #: time waiting for the station (grabs, moves, light changes)
+        self.station_s: dict[str, float] = {}
         self._grabs = 0
         self._shape: tuple[int, int] | None = None
 
@@ -148,11 +155,25 @@ class Procedure:
 
     def _grab(self) -> np.ndarray:
         self._grabs += 1
-        return self.station.camera.grab()
+        t = time.perf_counter()
+        try:
+            return self.station.camera.grab()
+        finally:
+            self._station_time("grab", t)
 
     def _apply(self, state: LightState) -> None:
         if state != self.station.lights.state:
-            self.station.lights.apply(state)
+            t = time.perf_counter()
+            try:
+                self.station.lights.apply(state)
+            finally:
+                self._station_time("lights", t)
+
+    def _station_time(self, what: str, t0: float) -> None:
+        self.station_s[what] = self.station_s.get(what, 0.0) + time.perf_counter() - t0
+
+    def _station_total(self) -> float:
+        return sum(self.station_s.values())
 
     # -- the run ------------------------------------------------------------------------
 
@@ -179,6 +200,10 @@ class Procedure:
         if not blobs:
             report.message = "no object found in the backlight image"
         durations["procedure"] = time.perf_counter() - t0
+        report.profile_s = {
+            "kernels": dict(self.kernel_s),
+            "station": dict(self.station_s),
+        }
         report.summary = Summary.of(report.chips)
         return report
 
@@ -351,8 +376,9 @@ class Procedure:
         start = min(max(start, travel[0]), travel[1])
         camera = _CountingCamera(self)
         t = time.perf_counter()
+        station0 = self._station_total()
         result = af.autofocus(
-            stage,
+            _TimedStage(self),
             camera,
             search=cfg.search,
             measure=cfg.measure,
@@ -363,7 +389,10 @@ class Procedure:
             travel_mm=travel,
             max_acquisitions=cfg.max_acquisitions,
         )
-        self.kernel_s["focus"] = self.kernel_s.get("focus", 0.0) + time.perf_counter() - t
+        spent = time.perf_counter() - t - (self._station_total() - station0)
+        self.kernel_s["focus"] = self.kernel_s.get("focus", 0.0) + spent
+        if self.on_focused is not None:
+            self.on_focused(result.z_mm)
         return result
 
     def _illuminate(
@@ -433,13 +462,36 @@ class Procedure:
 
 
 class _CountingCamera:
-    """The station's camera, counted by the procedure."""
+    """The station's camera, counted and timed by the procedure."""
 
     def __init__(self, procedure: Procedure) -> None:
         self._procedure = procedure
 
     def grab(self) -> np.ndarray:
         return self._procedure._grab()
+
+
+class _TimedStage:
+    """The station's stage, its moves timed by the procedure."""
+
+    def __init__(self, procedure: Procedure) -> None:
+        self._procedure = procedure
+        self._stage = procedure.station.stage
+
+    @property
+    def z_mm(self) -> float:
+        return self._stage.z_mm
+
+    @property
+    def travel_mm(self) -> tuple[float, float]:
+        return self._stage.travel_mm
+
+    def move_z(self, z_mm: float) -> float:
+        t = time.perf_counter()
+        try:
+            return self._stage.move_z(z_mm)
+        finally:
+            self._procedure._station_time("move", t)
 
 
 def judge(recipe: Recipe, m: Any) -> tuple[list[str], list[str]]:

@@ -183,6 +183,11 @@ class Report(_Model):
     source: Source
     started_at: str
     durations_s: dict[str, float] = Field(default_factory=dict)
+    profile_s: dict[str, dict[str, float]] = Field(
+        default_factory=dict,
+        description="Where the time went: the image kernels and the station (grabs, "
+        "moves, light changes).",
+    )
     segmentation: SegmentationReport | None = None
     chips: list[ChipReport] = Field(default_factory=list)
     summary: Summary = Field(default_factory=Summary)

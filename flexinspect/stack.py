@@ -100,6 +100,12 @@ class StackSpec(BaseModel):
     black_level: float = Field(0.0, ge=0, description="Sensor offset in DN.")
     saturation: PositiveFloat = Field(255.0, description="Largest DN the sensor gives.")
     start_z_mm: float | None = Field(None, description="Where the replay stage starts.")
+    travel_mm: tuple[float, float] | None = Field(
+        None,
+        description="The replay stage's travel (an extension of flexinspect-stack/1; "
+        "default: the recorded z range). A recording keeps its station's travel here so "
+        "that a search replays the moves it made.",
+    )
     z_tolerance_mm: PositiveFloat | None = Field(
         None, description="How far from a recorded z a replay may answer."
     )
@@ -110,6 +116,10 @@ class StackSpec(BaseModel):
     def _check(self) -> StackSpec:
         if self.format != FORMAT:
             raise ValueError(f"unknown stack format {self.format!r}; expected {FORMAT!r}")
+        if self.travel_mm is not None and self.travel_mm[0] >= self.travel_mm[1]:
+            raise ValueError(
+                f"travel_mm: expected [low, high] with low < high (got {self.travel_mm})"
+            )
         if self.saturation <= self.black_level:
             raise ValueError(
                 f"saturation ({self.saturation}) must be above black_level ({self.black_level})"
@@ -299,6 +309,13 @@ class Stack:
     def z_range(self) -> tuple[float, float]:
         zs = [f.z_mm for f in self.frames]
         return min(zs), max(zs)
+
+    @property
+    def travel_mm(self) -> tuple[float, float]:
+        """The replay stage's travel: ``travel_mm`` when given, else the recorded range."""
+        if self.spec.travel_mm is not None:
+            return self.spec.travel_mm
+        return self.z_range
 
     @property
     def start_z_mm(self) -> float:
@@ -555,6 +572,7 @@ class StackWriter:
         saturation: float = 255.0,
         start_z_mm: float | None = None,
         z_tolerance_mm: float | None = None,
+        travel_mm: tuple[float, float] | None = None,
         overwrite: bool = False,
         frame_dir: str = "frames",
     ) -> None:
@@ -576,6 +594,8 @@ class StackWriter:
         }
         if start_z_mm is not None:
             self._header["start_z_mm"] = float(start_z_mm)
+        if travel_mm is not None:
+            self._header["travel_mm"] = [float(travel_mm[0]), float(travel_mm[1])]
         if z_tolerance_mm is not None:
             self._header["z_tolerance_mm"] = float(z_tolerance_mm)
         self.frames: list[dict[str, Any]] = []

@@ -1,7 +1,8 @@
 """The replay backend: a recorded stack answers the camera.
 
-Lights and stage keep their state in memory. The stage's travel is the stack's recorded
-z range (a move beyond it is a :class:`~flexinspect.errors.TravelError`, never a clamp);
+Lights and stage keep their state in memory. The stage's travel is the stack's
+``travel_mm`` when it gives one, else its recorded z range (a move beyond it is a
+:class:`~flexinspect.errors.TravelError`, never a clamp);
 it starts at ``start_z_mm`` when the stack gives one, else at the first frame's z. The
 camera answers ``grab()`` from the stack for the current light state and z (see
 :mod:`flexinspect.stack`).
@@ -80,11 +81,12 @@ def replay_station(stack: Stack | str | Path) -> Station:
     if not isinstance(stack, Stack):
         stack = open_stack(stack)
     lights = ReplayLights(max(DEFAULT_LAYERS, stack.n_layers))
-    lo, hi = stack.z_range
+    lo, hi = stack.travel_mm
     if not lo <= stack.start_z_mm <= hi:
+        what = "travel" if stack.spec.travel_mm is not None else "recorded z range"
         raise InputError(
             f"{stack.doc.where(('start_z_mm',))}: start_z_mm: {stack.start_z_mm:g} mm is "
-            f"outside the recorded z range {lo:g} .. {hi:g} mm"
+            f"outside the {what} {lo:g} .. {hi:g} mm"
         )
     stage = ReplayStage((lo, hi), stack.start_z_mm)
     camera = ReplayCamera(stack, lights, stage)
