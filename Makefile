@@ -23,16 +23,17 @@ DEMO_STACK := fixtures/stacks/two-heights
 
 demo: $(STAMP_RUN)
 	@mkdir -p out
-	@echo "== focus curve of the low region (board) of $(DEMO_STACK), every measure"
-	$(BIN)/flexinspect curve $(DEMO_STACK) --roi 0,0,64,96 --measure all --plot out/curve-board.png
-	@echo "== autofocus on each region, the paper's hill climbing and the default search"
+	@echo "== inspect the paper's scene (Fig. 11) with the three shipped recipes"
+	$(BIN)/flexinspect run recipes/*.yaml --simulate fixtures/scenes/paper-fig11.yaml \
+		--out out/report.json --images out/images
+	@echo "== autofocus on a recorded stack: the paper's hill climbing, then the default search"
 	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 0,0,64,96 --search hill_climb
-	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 0,0,64,96
 	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 64,0,64,96 --start 4
-	$(BIN)/flexinspect focus $(DEMO_STACK) --roi 64,0,64,96 --json > out/focus-chip-top.json
-	@echo "wrote out/curve-board.png and out/focus-chip-top.json"
-	@echo "== the simulated station: the paper's Fig. 11 scene under each light source"
+	$(BIN)/flexinspect curve $(DEMO_STACK) --roi 0,0,64,96 --measure all --plot out/curve-board.png
+	@echo "== the simulated station under each light source"
 	$(BIN)/python tools/contact_sheet.py fixtures/scenes/paper-fig11.yaml --out out
+	@echo "wrote out/report.json, out/images/ (overlays, windows, focus curves),"
+	@echo "out/curve-board.png and out/contact_sheet.png"
 
 test: $(STAMP_TEST)
 	$(BIN)/ruff check .
