@@ -39,12 +39,12 @@ def test_shipped_recipes_are_valid() -> None:
 
 
 def test_unknown_key_points_at_it(tmp_path: Path) -> None:
-    p = write(tmp_path, GOOD.replace("  coarse_step_mm: 0.5", "  coarse_step: 0.5"))
+    p = write(tmp_path, GOOD.replace("  coarse_step_mm: 0.8", "  coarse_step: 0.8"))
     assert errors_of(p) == [f"{p}:19:3: autofocus.coarse_step: unknown key"]
 
 
 def test_non_positive_step(tmp_path: Path) -> None:
-    p = write(tmp_path, GOOD.replace("coarse_step_mm: 0.5", "coarse_step_mm: -0.5"))
+    p = write(tmp_path, GOOD.replace("coarse_step_mm: 0.8", "coarse_step_mm: -0.5"))
     assert errors_of(p) == [
         f"{p}:19:3: autofocus.coarse_step_mm: Input should be greater than 0 (got -0.5)"
     ]
@@ -69,9 +69,9 @@ def test_min_above_max(tmp_path: Path) -> None:
 
 
 def test_fine_step_above_coarse(tmp_path: Path) -> None:
-    p = write(tmp_path, GOOD.replace("fine_step_mm: 0.1", "fine_step_mm: 0.8"))
+    p = write(tmp_path, GOOD.replace("fine_step_mm: 0.2", "fine_step_mm: 0.9"))
     assert errors_of(p) == [
-        f"{p}:20:3: autofocus.fine_step_mm: must not exceed coarse_step_mm (0.5) (got 0.8)"
+        f"{p}:20:3: autofocus.fine_step_mm: must not exceed coarse_step_mm (0.8) (got 0.9)"
     ]
 
 
@@ -111,7 +111,7 @@ def test_duplicate_family(tmp_path: Path) -> None:
 
 
 def test_recipe_check_command(tmp_path: Path) -> None:
-    bad = write(tmp_path, GOOD.replace("coarse_step_mm: 0.5", "coarse_step_mm: 0"))
+    bad = write(tmp_path, GOOD.replace("coarse_step_mm: 0.8", "coarse_step_mm: 0"))
     result = CliRunner().invoke(main, ["recipe", "check", str(RECIPES[0]), str(bad)])
     assert result.exit_code == 2
     assert "ok (alcap-6.3" in result.stdout

@@ -47,7 +47,7 @@ def error_of(tmp_path: Path, text: str) -> str:
 def test_fixture_scenes_load() -> None:
     for path in sorted(SCENES.glob("*.yaml")):
         scene, _ = load_scene(path)
-        assert scene.parts
+        assert scene.parts or path.name == "inspect-empty.yaml"
 
 
 def test_library_has_the_nominal_dimensions() -> None:
