@@ -180,6 +180,7 @@ def curve(
 @click.argument("recipes", nargs=-1, required=True, type=click.Path(path_type=str))
 @click.option("--simulate", "scene", help="Run on the simulated station of a SCENE file.")
 @click.option("--replay", "stack", help="Run on a recorded STACK.")
+@click.option("--station", "station", help="Run on the Modbus station of a STATION file.")
 @click.option(
     "--out",
     required=True,
@@ -198,24 +199,15 @@ def run(
     recipes: Sequence[str],
     scene: str | None,
     stack: str | None,
+    station: str | None,
     out: Path,
     images: Path | None,
     quiet: bool,
 ) -> None:
     """Inspect every part with the RECIPE files (the paper's Fig. 10) and write a report."""
     from flexinspect.job import run_job
-    from flexinspect.report import Source
-    from flexinspect.station import open as stations
 
-    if (scene is None) == (stack is None):
-        raise click.UsageError("give exactly one of --simulate SCENE or --replay STACK")
-    if scene is not None:
-        source = Source(kind="simulate", path=scene)
-        opener = lambda: stations.open_simulated(scene)  # noqa: E731
-    else:
-        assert stack is not None
-        source = Source(kind="replay", path=stack)
-        opener = lambda: stations.open_replay(stack)  # noqa: E731
+    source, opener = _source(scene=scene, stack=stack, station=station)
     progress = None if quiet else (lambda line: click.echo(line, err=True))
     result = run_job(list(recipes), opener, source, out, images=images, progress=progress)
     summary = result.report.summary
@@ -230,8 +222,34 @@ def run(
     ctx.exit(result.exit_code)
 
 
+def _source(
+    *, scene: str | None, stack: str | None = None, station: str | None = None
+) -> tuple[Any, Any]:
+    """The report's source and a function that opens the station, from the options."""
+    from flexinspect.report import Source
+    from flexinspect.station import open as stations
+
+    chosen = [
+        (kind, path)
+        for kind, path in (("simulate", scene), ("replay", stack), ("station", station))
+        if path is not None
+    ]
+    if len(chosen) != 1:
+        raise click.UsageError(
+            "give exactly one of --simulate SCENE, --replay STACK or --station STATION"
+        )
+    kind, path = chosen[0]
+    openers = {
+        "simulate": stations.open_simulated,
+        "replay": stations.open_replay,
+        "station": stations.open_station_file,
+    }
+    return Source(kind=kind, path=path), lambda: openers[kind](path)
+
+
 @main.command()
 @click.argument("recipes", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--station", "station", help="Record the Modbus station of a STATION file.")
 @click.option("--simulate", "scene", help="Record the simulated station of a SCENE file.")
 @click.option(
     "--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Stack."
@@ -249,6 +267,7 @@ def run(
 def record(
     ctx: click.Context,
     recipes: Sequence[str],
+    station: str | None,
     scene: str | None,
     out: Path,
     basis: bool,
@@ -258,16 +277,15 @@ def record(
 ) -> None:
     """Run the procedure and record every grabbed frame into a stack for replay."""
     from flexinspect.job import run_job
-    from flexinspect.report import Source
-    from flexinspect.station import open as stations
 
-    if scene is None:
-        raise click.UsageError("give the station to record: --simulate SCENE")
+    if (station is None) == (scene is None):
+        raise click.UsageError("give exactly one of --station STATION or --simulate SCENE")
+    source, opener = _source(scene=scene, station=station)
     progress = None if quiet else (lambda line: click.echo(line, err=True))
     result = run_job(
         list(recipes),
-        lambda: stations.open_simulated(scene),
-        Source(kind="simulate", path=scene),
+        opener,
+        source,
         report_path or out / "report.json",
         progress=progress,
         record=out,
@@ -322,7 +340,7 @@ def recipe_check(ctx: click.Context, recipes: Sequence[str], layers: int) -> Non
         ctx.exit(EXIT_INPUT)
 
 
-SCHEMAS = ("recipe", "report", "stack", "scene")
+SCHEMAS = ("recipe", "report", "stack", "scene", "station")
 
 
 @main.command()
@@ -346,6 +364,10 @@ def json_schema(what: str) -> dict[str, Any]:
         from flexinspect.stack import stack_json_schema
 
         return stack_json_schema()
+    if what == "station":
+        from flexinspect.station.config import station_json_schema
+
+        return station_json_schema()
     from flexinspect.sim.scene import scene_json_schema
 
     return scene_json_schema()
@@ -353,8 +375,10 @@ def json_schema(what: str) -> dict[str, Any]:
 
 def _register() -> None:
     from flexinspect.sim.commands import simulate_command
+    from flexinspect.station.commands import station_group
 
     main.add_command(simulate_command)
+    main.add_command(station_group)
 
 
 _register()

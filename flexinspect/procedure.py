@@ -169,6 +169,11 @@ class Procedure:
             finally:
                 self._station_time("lights", t)
 
+    def _round_trips(self) -> int | None:
+        """Requests sent to the station's controller so far, when it counts them."""
+        counter = self.station.meta.get("round_trips")
+        return int(counter()) if callable(counter) else None
+
     def _station_time(self, what: str, t0: float) -> None:
         self.station_s[what] = self.station_s.get(what, 0.0) + time.perf_counter() - t0
 
@@ -246,6 +251,7 @@ class Procedure:
     def _chip(self, k: int, n: int, blob: Blob) -> ChipArtifacts:
         ps = self.station.pixel_size_mm
         grabs0 = self._grabs
+        trips0 = self._round_trips()
         match = match_recipe(blob, self.recipes, ps)
         chip = ChipReport(
             id=k,
@@ -267,6 +273,8 @@ class Procedure:
         else:
             self._inspect_chip(art, blob, match.recipe)
         chip.acquisitions = self._grabs - grabs0
+        if trips0 is not None:
+            chip.round_trips = (self._round_trips() or 0) - trips0
         self.progress(_progress_line(k, n, chip))
         return art
 
@@ -616,6 +624,8 @@ def _progress_line(k: int, n: int, chip: ChipReport) -> str:
         if chip.leads.pitch_mm.mean is not None:
             parts.append(f"pitch {chip.leads.pitch_mm.mean:.3f} mm")
     parts.append(f"{chip.acquisitions} frames")
+    if chip.round_trips is not None:
+        parts.append(f"{chip.round_trips} Modbus round trips")
     tail = f" ({', '.join(parts)})" if parts else ""
     reason = f": {chip.failures[0]}" if chip.failures else ""
     more = f" (+{len(chip.failures) - 1} more)" if len(chip.failures) > 1 else ""

@@ -242,7 +242,9 @@ def test_cli_run_writes_report_and_images(tmp_path: Path) -> None:
 def test_cli_run_needs_exactly_one_source(tmp_path: Path) -> None:
     result = CliRunner().invoke(main, ["run", RECIPES[0], "--out", str(tmp_path / "r.json")])
     assert result.exit_code == 2
-    assert "give exactly one of --simulate SCENE or --replay STACK" in result.stderr
+    assert "give exactly one of --simulate SCENE, --replay STACK or --station STATION" in (
+        result.stderr
+    )
 
 
 def test_bad_recipe_stops_before_anything_runs(tmp_path: Path) -> None:

@@ -21,3 +21,14 @@ def open_replay(stack: str | Path) -> Station:
     from flexinspect.station.replay import replay_station
 
     return replay_station(stack)
+
+
+def open_station_file(path: str | Path) -> Station:
+    """The Modbus station of a station file (``--station``): lights and stage over
+    Modbus TCP, the camera the file names. Paths in it are relative to its directory.
+    """
+    from flexinspect.station.config import load_station
+    from flexinspect.station.modbus import modbus_station
+
+    config, _ = load_station(path)
+    return modbus_station(config, Path(path).parent)

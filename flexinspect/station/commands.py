@@ -1,0 +1,135 @@
+"""The ``flexinspect station`` click group (registered by ``flexinspect.cli``) and the
+station file's JSON Schema (``flexinspect schema station``).
+
+``flexinspect station serve STATION.yaml [--scene SCENE] [--port P] [--host H]`` runs
+the simulated Modbus station (:mod:`flexinspect.station.modbus_server`): a Modbus TCP
+server bound to 127.0.0.1 unless told otherwise, implementing the station's register map
+with a simulated z stage, until Ctrl-C or SIGTERM. Bad input raises
+:class:`~flexinspect.errors.InputError` (exit 2), a port that cannot be bound
+:class:`~flexinspect.errors.HardwareError` (exit 3).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from flexinspect.station.config import station_json_schema
+
+__all__ = ["station_group", "station_json_schema"]
+
+
+@click.group("station")
+def station_group() -> None:
+    """Station tools: the simulated Modbus station."""
+
+
+@station_group.command("serve")
+@click.argument("station", type=click.Path(path_type=str))
+@click.option(
+    "--scene",
+    default=None,
+    type=click.Path(path_type=str),
+    help="Scene whose stage (travel, start z) the device simulates. Default: the "
+    "station's simulated camera scene.",
+)
+@click.option("--port", type=int, default=None, help="TCP port. Default: the station's.")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind.")
+@click.option(
+    "--speed", "speed_mm_s", type=float, default=50.0, show_default=True, help="Stage mm/s."
+)
+@click.option(
+    "--backlash",
+    "backlash_mm",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="Stage backlash in mm.",
+)
+@click.option(
+    "--stall-after",
+    type=int,
+    default=None,
+    metavar="N",
+    help="Fault injection: the move after N moves stalls.",
+)
+@click.option(
+    "--fault-on-move",
+    type=int,
+    default=None,
+    metavar="N",
+    help="Fault injection: the fault bit rises on move N.",
+)
+@click.option(
+    "--exception-register",
+    "exception_registers",
+    type=int,
+    multiple=True,
+    metavar="ADDR",
+    help="Fault injection: register ADDR answers exception code 2.",
+)
+@click.option("--unhomed", is_flag=True, help="Start with the homed bit clear.")
+def serve_command(
+    station: str,
+    scene: str | None,
+    port: int | None,
+    host: str,
+    speed_mm_s: float,
+    backlash_mm: float,
+    stall_after: int | None,
+    fault_on_move: int | None,
+    exception_registers: tuple[int, ...],
+    unhomed: bool,
+) -> None:
+    """Serve STATION's register map as a simulated Modbus TCP device (Ctrl-C stops)."""
+    from flexinspect.errors import InputError
+    from flexinspect.station.config import load_station
+    from flexinspect.station.modbus_server import Faults, RunningServer, make_state, serve
+
+    config, _ = load_station(station)
+    if port is not None and not 0 <= port <= 65535:
+        raise InputError(f"--port: {port} is not a TCP port (0-65535)")
+    if speed_mm_s <= 0:
+        raise InputError(f"--speed: must be > 0 (got {speed_mm_s:g})")
+    if backlash_mm < 0:
+        raise InputError(f"--backlash: must be >= 0 (got {backlash_mm:g})")
+    faults = Faults(
+        stall_after_moves=stall_after,
+        fault_on_move=fault_on_move,
+        exception_registers=frozenset(exception_registers),
+    )
+    state = make_state(
+        config,
+        Path(station).parent,
+        scene,
+        speed_mm_s=speed_mm_s,
+        backlash_mm=backlash_mm,
+        faults=faults,
+        homed=not unhomed,
+    )
+    lo, hi = state.stage.travel_mm
+
+    def started(server: RunningServer) -> None:
+        click.echo(
+            f"serving {station} on {server.host}:{server.port} (device id "
+            f"{config.modbus.device_id}, travel {lo:g} .. {hi:g} mm); Ctrl-C stops",
+            err=False,
+        )
+        sys.stdout.flush()
+
+    serve(
+        state,
+        device_id=config.modbus.device_id,
+        host=host,
+        port=config.modbus.port if port is None else port,
+        started=started,
+    )
+    click.echo(f"stopped after {state.requests} requests")
+
+
+def json_schema() -> dict[str, Any]:
+    """Alias of :func:`station_json_schema`."""
+    return station_json_schema()

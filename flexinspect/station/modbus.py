@@ -1,0 +1,803 @@
+"""The Modbus TCP backend: lights and z stage on a PLC or controller (pymodbus client).
+
+This is the only module of the client side that imports pymodbus (the simulated device,
+:mod:`flexinspect.station.modbus_server`, is the server side). pymodbus changed keywords
+between minor releases, so every call passes ``count=`` and ``device_id=`` by keyword,
+and values are converted with ``convert_to_registers`` / ``convert_from_registers``
+rather than packed by hand.
+
+Every request goes through :meth:`ModbusLink.request`, which counts round trips, logs
+the request and the response at DEBUG, and turns every failure into one
+:class:`~flexinspect.errors.HardwareError` sentence naming the endpoint, the table, the
+address, the signal and what happened::
+
+    modbus 127.0.0.1:1502: holding register 10 (z target): exception code 2 (illegal data address)
+
+Requests that are safe to repeat (reads; writes of absolute values: the light levels,
+the z target, the stop command) are retried after a reconnect, at most
+``modbus.retries`` times. A move or home command is never repeated: if its answer is
+lost the device may already be moving, so the move fails instead.
+
+A light state change is one ``write_registers`` call per contiguous run of light
+registers (one for the default map). A move writes the target, then the command, polls
+the status (with the z actual when it is contiguous: one request per poll) until the
+stage is in position and not moving, raising on the fault bit and after
+``move_timeout_s``, and returns the z read back from the device.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+from pymodbus.client import ModbusTcpClient
+from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
+
+from flexinspect.errors import HardwareError, InputError, TravelError
+from flexinspect.station.base import Station
+from flexinspect.station.config import (
+    BIT_TABLES,
+    RANGE,
+    TABLE_WORDS,
+    ModbusConfig,
+    RegisterMap,
+    Signal,
+    StationConfig,
+)
+from flexinspect.station.lightstate import LightState
+
+log = logging.getLogger(__name__)
+# pymodbus logs connection failures at ERROR on its own logger; a library must not print
+# them when the application has not configured logging (we raise one sentence instead).
+logging.getLogger("pymodbus").addHandler(logging.NullHandler())
+
+_DATATYPE = {
+    "uint16": ModbusTcpClient.DATATYPE.UINT16,
+    "int16": ModbusTcpClient.DATATYPE.INT16,
+    "uint32": ModbusTcpClient.DATATYPE.UINT32,
+    "int32": ModbusTcpClient.DATATYPE.INT32,
+    "float32": ModbusTcpClient.DATATYPE.FLOAT32,
+}
+
+EXCEPTION_NAMES = {
+    1: "illegal function",
+    2: "illegal data address",
+    3: "illegal data value",
+    4: "device failure",
+    5: "acknowledge",
+    6: "device busy",
+    7: "negative acknowledge",
+    8: "memory parity error",
+    10: "gateway path unavailable",
+    11: "gateway target did not respond",
+}
+
+_READ = {
+    "coil": "read_coils",
+    "discrete_input": "read_discrete_inputs",
+    "holding_register": "read_holding_registers",
+    "input_register": "read_input_registers",
+}
+_WRITE = {"coil": "write_coils", "holding_register": "write_registers"}
+
+
+# -- values <-> registers ----------------------------------------------------------------
+
+
+def encode(signal: Signal, value: float) -> list[int] | list[bool]:
+    """The registers (or the bit) that carry ``value`` (in units: percent or mm).
+
+    Raises ValueError when the value does not fit the signal's data type.
+    """
+    if signal.table in BIT_TABLES:
+        return [bool(value > 0)]
+    counts = value * signal.scale
+    if signal.data_type == "float32":
+        raw: int | float = float(counts)
+    else:
+        raw = round(counts)
+        lo, hi = RANGE[signal.data_type]
+        if not lo <= raw <= hi:
+            raise ValueError(
+                f"{value:g} is {raw} counts, beyond the {signal.data_type} range {lo} .. {hi}"
+            )
+    return ModbusTcpClient.convert_to_registers(
+        raw, data_type=_DATATYPE[signal.data_type], word_order=signal.word_order
+    )
+
+
+def decode(signal: Signal, words: Sequence[int] | Sequence[bool]) -> float:
+    """The value (in units) of ``signal`` from its registers or bit."""
+    if signal.table in BIT_TABLES:
+        return 1.0 if words[0] else 0.0
+    if signal.bit is not None:
+        return float((int(words[0]) >> signal.bit) & 1)
+    raw = ModbusTcpClient.convert_from_registers(
+        [int(w) for w in words],
+        data_type=_DATATYPE[signal.data_type],
+        word_order=signal.word_order,
+    )
+    return float(cast(float, raw)) / signal.scale
+
+
+# -- blocks: contiguous signals, one request ---------------------------------------------
+
+
+@dataclass
+class Block:
+    """Signals of one table at contiguous addresses: one request."""
+
+    table: str
+    address: int
+    count: int
+    members: list[tuple[str, Signal]] = field(default_factory=list)
+
+    def where(self) -> str:
+        words = TABLE_WORDS[self.table]
+        if self.count > 1:
+            place = f"{words}s {self.address}-{self.address + self.count - 1}"
+        else:
+            place = f"{words} {self.address}"
+            bits = [s.bit for _, s in self.members if s.bit is not None]
+            if len(self.members) == 1 and bits:
+                place += f" bit {bits[0]}"
+        names = ", ".join(name for name, _ in self.members)
+        return f"{place} ({names})"
+
+
+def plan_blocks(signals: Sequence[tuple[str, Signal]], *, max_count: int = 120) -> list[Block]:
+    """Group signals into as few requests as possible: same table, contiguous addresses.
+
+    Status bits that share a register share its read.
+    """
+    blocks: list[Block] = []
+    for name, sig in sorted(signals, key=lambda ns: (ns[1].table, ns[1].address)):
+        last = blocks[-1] if blocks else None
+        if (
+            last is not None
+            and last.table == sig.table
+            and sig.address <= last.address + last.count
+            and sig.last - last.address + 1 <= max_count
+        ):
+            last.count = max(last.count, sig.last - last.address + 1)
+            last.members.append((name, sig))
+        else:
+            blocks.append(Block(sig.table, sig.address, sig.width, [(name, sig)]))
+    return blocks
+
+
+# -- the link ----------------------------------------------------------------------------
+
+
+class ModbusLink:
+    """One Modbus TCP connection; every request goes through :meth:`request`.
+
+    ``round_trips`` counts requests sent (retries included); ``retried`` counts the
+    repeats; ``reconnects`` the connections opened after the first.
+    """
+
+    def __init__(self, config: ModbusConfig) -> None:
+        self.config = config
+        self.endpoint = f"modbus {config.host}:{config.port}"
+        # pymodbus's own retries would resend any request, a move command too: we retry
+        # ourselves, only what is safe to repeat.
+        self.client = ModbusTcpClient(
+            config.host, port=config.port, timeout=config.timeout_s, retries=0
+        )
+        self.round_trips = 0
+        self.retried = 0
+        self.reconnects = 0
+        self._connected_once = False
+        self._dirty = False  # a request was interrupted: the stream may hold a stale answer
+
+    # -- connection ----------------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Connect, retrying ``retries`` times; HardwareError when the device is not there."""
+        attempts = self.config.retries + 1
+        for attempt in range(attempts):
+            if attempt:
+                time.sleep(self.config.retry_delay_s)
+            if self._open():
+                return
+        raise HardwareError(
+            f"{self.endpoint}: cannot connect ({self._why_not()}) after {attempts} "
+            f"attempt{'s' if attempts > 1 else ''}"
+        )
+
+    def _open(self) -> bool:
+        self.client.close()
+        ok = bool(self.client.connect())
+        if ok:
+            if self._connected_once:
+                self.reconnects += 1
+                log.info("%s: reconnected", self.endpoint)
+            self._connected_once = True
+            self._dirty = False
+        return ok
+
+    def _why_not(self) -> str:
+        import socket
+
+        try:
+            with socket.create_connection(
+                (self.config.host, self.config.port), timeout=self.config.timeout_s
+            ):
+                return "the connection opened but the client could not use it"
+        except TimeoutError:
+            return f"no answer within {self.config.timeout_s:g} s"
+        except OSError as exc:
+            return (exc.strerror or str(exc)).lower()
+
+    def close(self) -> None:
+        self.client.close()
+
+    @property
+    def connected(self) -> bool:
+        return bool(self.client.connected)
+
+    # -- requests ------------------------------------------------------------------------
+
+    def request(
+        self,
+        what: str,
+        table: str,
+        address: int,
+        *,
+        count: int | None = None,
+        values: Sequence[int] | Sequence[bool] | None = None,
+        retry: bool = True,
+        retries: int | None = None,
+    ) -> Any:
+        """Send one read (``count``) or write (``values``) request and return the answer.
+
+        ``what`` names the place and the signals for messages (``holding register 10
+        (z target)``). ``retry`` says whether the request is safe to repeat after a lost
+        answer or a dropped connection; when it is, the link reconnects and repeats it
+        at most ``retries`` (default ``modbus.retries``) times.
+
+        Raises
+        ------
+        HardwareError
+            For an exception response, a time-out or a lost connection.
+        """
+        write = values is not None
+        method = _WRITE.get(table) if write else _READ[table]
+        if method is None:
+            raise HardwareError(f"{self.endpoint}: {what}: a {TABLE_WORDS[table]} is read-only")
+        n_retries = (self.config.retries if retries is None else retries) if retry else 0
+        problem = first = ""
+        for attempt in range(n_retries + 1):
+            if attempt:
+                self.retried += 1
+                time.sleep(self.config.retry_delay_s)
+                log.info(
+                    "%s: %s: %s; retry %d of %d", self.endpoint, what, problem, attempt, n_retries
+                )
+            # Connecting sends nothing, so it is safe even before a command.
+            if (self._dirty or not self.client.connected) and not self._open():
+                problem = f"cannot reconnect: {self._why_not()}"
+                first = first or problem
+                continue
+            self._dirty = True
+            self.round_trips += 1
+            log.debug(
+                "%s -> %s(%d, %s)",
+                self.endpoint,
+                method,
+                address,
+                list(values or []) if write else f"count={count}",
+            )
+            try:
+                if write:
+                    answer = getattr(self.client, method)(
+                        address, list(values or []), device_id=self.config.device_id
+                    )
+                else:
+                    answer = getattr(self.client, method)(
+                        address, count=count or 1, device_id=self.config.device_id
+                    )
+            except ModbusIOException as exc:
+                self.client.close()
+                problem = _io_problem(exc, self.config.timeout_s)
+                first = first or problem
+                continue
+            except ConnectionException as exc:
+                self.client.close()
+                problem = _connection_problem(exc)
+                first = first or problem
+                continue
+            except ModbusException as exc:
+                self.client.close()
+                problem = f"Modbus error ({exc})"
+                first = first or problem
+                continue
+            except OSError as exc:
+                self.client.close()
+                problem = f"connection lost ({(exc.strerror or str(exc)).lower()})"
+                first = first or problem
+                continue
+            self._dirty = False
+            log.debug("%s <- %s", self.endpoint, answer)
+            if answer.isError():
+                code = int(getattr(answer, "exception_code", 0))
+                name = EXCEPTION_NAMES.get(code, "unknown exception")
+                raise HardwareError(f"{self.endpoint}: {what}: exception code {code} ({name})")
+            if not write:
+                got = len(answer.bits if table in BIT_TABLES else answer.registers)
+                if got < (count or 1):
+                    raise HardwareError(
+                        f"{self.endpoint}: {what}: answered {got} values, expected {count}"
+                    )
+            return answer
+        if not retry:
+            note = " (a command is never resent)"
+        elif n_retries:
+            note = f" (after {n_retries + 1} attempts)"
+        else:
+            note = ""
+        told = first if problem == first else f"{first}; then {problem}"
+        raise HardwareError(f"{self.endpoint}: {what}: {told}{note}")
+
+    def read(self, signals: Sequence[tuple[str, Signal]]) -> dict[str, float]:
+        """Read signals in as few requests as possible; ``{name: value in units}``."""
+        out: dict[str, float] = {}
+        for block in plan_blocks(signals):
+            answer = self.request(block.where(), block.table, block.address, count=block.count)
+            words = answer.bits if block.table in BIT_TABLES else answer.registers
+            for name, sig in block.members:
+                lo = sig.address - block.address
+                out[name] = decode(sig, words[lo : lo + sig.width])
+        return out
+
+    def write(
+        self,
+        items: Sequence[tuple[str, Signal, float]],
+        *,
+        retry: bool = True,
+        retries: int | None = None,
+    ) -> None:
+        """Write values (in units) in as few requests as possible (contiguous runs)."""
+        signals = [(name, sig) for name, sig, _ in items]
+        values = {name: value for name, _, value in items}
+        for block in plan_blocks(signals):
+            words: list[Any] = []
+            expect = block.address
+            for name, sig in block.members:
+                if sig.address != expect:
+                    raise ValueError(f"{block.where()}: signals overlap; cannot write them")
+                try:
+                    words.extend(encode(sig, values[name]))
+                except ValueError as exc:
+                    raise HardwareError(
+                        f"{self.endpoint}: {sig.where()} ({name}): cannot send {exc}"
+                    ) from None
+                expect = sig.last + 1
+            self.request(
+                block.where(),
+                block.table,
+                block.address,
+                values=words,
+                retry=retry,
+                retries=retries,
+            )
+
+
+def _io_problem(exc: ModbusIOException, timeout_s: float) -> str:
+    text = str(exc)
+    if "No response" in text or "timeout" in text.lower():
+        return f"no answer within {timeout_s:g} s"
+    return f"bad answer ({text.strip()})"
+
+
+def _connection_problem(exc: ConnectionException) -> str:
+    text = str(exc)
+    if "unexpectedly closed" in text:
+        return "connection lost (the device closed it)"
+    if "Failed to connect" in text or "cannot connect" in text:
+        return "connection lost (cannot reconnect)"
+    return "connection lost"
+
+
+# -- lights ------------------------------------------------------------------------------
+
+
+class ModbusLights:
+    """The light sources as holding registers (or coils) of the device."""
+
+    def __init__(
+        self, link: ModbusLink, regmap: RegisterMap, n_layers: int, *, settle_s: float = 0.0
+    ) -> None:
+        self.link = link
+        self.map = regmap
+        self._n_layers = n_layers
+        self.settle_s = settle_s
+        self._state = LightState()
+        self.changes = 0
+        self._signals = [
+            ("backlight", regmap.backlight),
+            *[(f"led {k}", regmap.leds[k - 1]) for k in range(1, n_layers + 1)],
+            *[(f"diffuser {k}", regmap.diffusers[k - 1]) for k in range(1, n_layers + 1)],
+            ("projector", regmap.projector),
+        ]
+
+    @property
+    def n_layers(self) -> int:
+        return self._n_layers
+
+    @property
+    def state(self) -> LightState:
+        """The light state last applied (see :meth:`read_state` for the device's)."""
+        return self._state
+
+    def _levels(self, state: LightState) -> dict[str, float]:
+        levels = {"backlight": state.backlight, "projector": state.projector}
+        for k in range(1, self._n_layers + 1):
+            levels[f"led {k}"] = state.led(k)
+            # The diffuser of an unlit layer does not count; leave it clear.
+            levels[f"diffuser {k}"] = state.diffuser(k) if state.led(k) > 0 else 0.0
+        return levels
+
+    def apply(self, state: LightState) -> None:
+        """Write every source (one request per contiguous run), then settle."""
+        if not isinstance(state, LightState):
+            raise TypeError(f"expected a LightState (got {type(state).__name__})")
+        if state.n_layers_used > self._n_layers:
+            raise InputError(
+                f"light state {state.describe()} lights layer {state.n_layers_used}, but the "
+                f"station has {self._n_layers} LED layers"
+            )
+        levels = self._levels(state)
+        self.link.write([(name, sig, levels[name]) for name, sig in self._signals])
+        self._state = state
+        self.changes += 1
+        if self.settle_s > 0:
+            time.sleep(self.settle_s)
+
+    def read_state(self) -> LightState:
+        """The light state the device holds now (its registers read back)."""
+        got = self.link.read(self._signals)
+        n = self._n_layers
+        return LightState(
+            backlight=_percent(got["backlight"]),
+            leds=tuple(_percent(got[f"led {k}"]) for k in range(1, n + 1)),
+            diffusers=tuple(_percent(got[f"diffuser {k}"]) for k in range(1, n + 1)),
+            projector=_percent(got["projector"]),
+        )
+
+    def off(self, *, retries: int | None = None) -> None:
+        """Switch every source off."""
+        self.link.write([(name, sig, 0.0) for name, sig in self._signals], retries=retries)
+        self._state = LightState()
+
+    def close(self) -> None:
+        """Switch the lights off (best effort) and close the connection."""
+        try:
+            self.off(retries=min(1, self.link.config.retries))
+        except Exception as exc:  # best effort: the run's own error is what matters
+            log.warning("%s: could not switch the lights off: %s", self.link.endpoint, exc)
+        finally:
+            self.link.close()
+
+
+def _percent(value: float) -> float:
+    # Registers are counts; keep the state on a 1e-6 % grid so that equal counts give
+    # equal states, and inside 0..100 as LightState requires.
+    return min(max(round(value, 6), 0.0), 100.0)
+
+
+# -- stage -------------------------------------------------------------------------------
+
+_EPS_MM = 1e-9
+
+
+class ModbusStage:
+    """The z stage: target and command in holding registers, actual z and status read back."""
+
+    def __init__(
+        self,
+        link: ModbusLink,
+        regmap: RegisterMap,
+        travel_mm: tuple[float, float],
+        *,
+        settle_s: float = 0.0,
+        poll_interval_s: float = 0.01,
+        move_timeout_s: float = 10.0,
+    ) -> None:
+        lo, hi = float(travel_mm[0]), float(travel_mm[1])
+        if not lo < hi:
+            raise InputError(f"travel_mm must be (lowest, highest), got {travel_mm}")
+        self.link = link
+        self.map = regmap
+        self._travel = (lo, hi)
+        self.settle_s = settle_s
+        self.poll_interval_s = poll_interval_s
+        self.move_timeout_s = move_timeout_s
+        self._status = [
+            (n, getattr(regmap, n)) for n in ("moving", "homed", "fault", "in_position")
+        ]
+        self._actual = [("z actual", regmap.z_actual)]
+        # Poll the z actual with the status when one request can read both.
+        blocks = plan_blocks(self._status + self._actual)
+        self._poll = self._status + (self._actual if len(blocks) == 1 else [])
+        self._last: tuple[float, float] | None = None  # (target, actual) of the last move
+        self.moves = 0
+        self.polls = 0
+
+    @property
+    def travel_mm(self) -> tuple[float, float]:
+        return self._travel
+
+    @property
+    def z_mm(self) -> float:
+        """Where the stage is: the z actual read from the device."""
+        return self.read_z()
+
+    def read_z(self) -> float:
+        return self.link.read(self._actual)["z actual"]
+
+    def read_status(self) -> dict[str, float]:
+        """``moving``, ``homed``, ``fault``, ``in_position`` (0/1), and ``z actual``
+        when it is read with them."""
+        return self.link.read(self._poll)
+
+    def _fault(self, message: str) -> HardwareError:
+        return HardwareError(f"{self.link.endpoint}: {self.map.fault.where()} (fault): {message}")
+
+    def move_z(self, z_mm: float) -> float:
+        """Move to ``z_mm``; return the z read back from the device after it arrived.
+
+        A target beyond the travel raises :class:`TravelError` before anything is sent.
+        A second move to the target of the last completed move sends nothing.
+        """
+        z = float(z_mm)
+        lo, hi = self._travel
+        where = f"{self.link.endpoint}: {self.map.z_target.where()} (z target)"
+        if not math.isfinite(z) or not lo - _EPS_MM <= z <= hi + _EPS_MM:
+            raise TravelError(
+                f"{where}: move to z = {z_mm:g} mm refused before sending: the stage travel "
+                f"is {lo:g} .. {hi:g} mm"
+            )
+        if self._last is not None and abs(self._last[0] - z) <= _EPS_MM:
+            return self._last[1]
+        self._last = None
+        self.link.write([("z target", self.map.z_target, z)])
+        self._command("move", self.map.commands.move)
+        actual = self._wait(f"move to z = {z:g} mm", lambda st: True)
+        self.moves += 1
+        self._last = (z, actual)
+        return actual
+
+    def home(self) -> float:
+        """Home the stage (command ``home``), wait until homed and still; return z."""
+        self._last = None
+        self._command("home", self.map.commands.home)
+        return self._wait("homing", lambda st: st["homed"] > 0, need_in_position=False)
+
+    def stop(self) -> None:
+        """Command ``stop`` (safe to repeat)."""
+        self._last = None
+        self.link.write([("command", self.map.command, float(self.map.commands.stop))])
+
+    def _command(self, name: str, code: int) -> None:
+        sig = self.map.command
+        # Never repeated: if the answer is lost the device may be moving already.
+        self.link.request(
+            f"{sig.where()} (command {name})",
+            sig.table,
+            sig.address,
+            values=cast(list[int], encode(sig, float(code))),
+            retry=False,
+        )
+
+    def _wait(
+        self,
+        what: str,
+        done: Callable[[dict[str, float]], bool],
+        *,
+        need_in_position: bool = True,
+    ) -> float:
+        deadline = time.monotonic() + self.move_timeout_s
+        while True:
+            status = self.read_status()
+            self.polls += 1
+            if status["fault"] > 0:
+                self._safe_stop()
+                raise self._fault(f"the stage reports a fault during the {what}")
+            arrived = status["moving"] == 0 and (status["in_position"] > 0 or not need_in_position)
+            if arrived and done(status):
+                break
+            if time.monotonic() >= deadline:
+                self._safe_stop()
+                z_now = status.get("z actual")
+                if z_now is None:
+                    try:
+                        z_now = self.read_z()
+                    except HardwareError:
+                        z_now = None
+                state = "still moving" if status["moving"] > 0 else "stopped, not in position"
+                at = f", z actual {z_now:g} mm" if z_now is not None else ""
+                raise HardwareError(
+                    f"{self.link.endpoint}: {self.map.in_position.where()} (in position): "
+                    f"{what} never arrived within {self.move_timeout_s:g} s ({state}{at})"
+                )
+            if self.poll_interval_s > 0:
+                time.sleep(self.poll_interval_s)
+        if self.settle_s > 0:
+            time.sleep(self.settle_s)
+        actual = status.get("z actual")
+        return self.read_z() if actual is None else actual
+
+    def _safe_stop(self) -> None:
+        try:
+            self.link.write(
+                [("command", self.map.command, float(self.map.commands.stop))], retry=False
+            )
+        except HardwareError as exc:
+            log.warning("%s: could not stop the stage: %s", self.link.endpoint, exc)
+
+
+# -- cameras that follow the device ------------------------------------------------------
+
+
+class ReplayFollowerCamera:
+    """Frames from a recorded stack for the light state and z read back from the device."""
+
+    def __init__(self, stack: Any, lights: ModbusLights, stage: ModbusStage) -> None:
+        self.stack = stack
+        self.lights = lights
+        self.stage = stage
+        self.grabs = 0
+
+    def grab(self) -> np.ndarray:
+        state = self.lights.read_state()
+        z = self.stage.read_z()
+        image = self.stack.render(state, z)
+        self.grabs += 1
+        return np.asarray(image)
+
+
+class SimulatedFollowerCamera:
+    """The simulator's camera, rendering the light state and z read back from the device."""
+
+    def __init__(
+        self, renderer: Any, lights: ModbusLights, stage: ModbusStage, *, noise: bool = True
+    ) -> None:
+        from flexinspect.sim.sensor import Sensor
+
+        self.renderer = renderer
+        self.lights = lights
+        self.stage = stage
+        self.sensor = Sensor(renderer.scene.sensor, noise=noise)
+        self.grabs = 0
+
+    def grab(self) -> np.ndarray:
+        state = self.lights.read_state()
+        z = self.stage.read_z()
+        frame = self.sensor.expose(self.renderer.compose(state, z))
+        self.grabs += 1
+        return np.asarray(frame)
+
+    def render(self, state: LightState, z_mm: float) -> np.ndarray:
+        """A frame of ``state`` at ``z_mm`` without touching the device."""
+        return np.asarray(self.sensor.expose(self.renderer.compose(state, z_mm)))
+
+
+# -- the station -------------------------------------------------------------------------
+
+
+def _resolve(config_dir: Path, rel: str) -> Path:
+    path = Path(rel)
+    return path if path.is_absolute() else config_dir / path
+
+
+def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Station:
+    """Open the Modbus station of a station file (paths relative to ``config_dir``).
+
+    Connects, switches the lights off, homes the stage when ``home_on_open``, and
+    returns a :class:`Station` whose ``close()`` switches the lights off (best effort)
+    and closes the connection. ``meta["round_trips"]`` is a function returning the
+    round trips so far; ``meta["link"]`` the :class:`ModbusLink`.
+    """
+    config_dir = Path(config_dir)
+    mb = config.modbus
+    cam = config.camera
+    meta: dict[str, object] = {"backend": "modbus", "camera": cam.kind}
+    stack = renderer = None
+    travel = mb.travel_mm
+    pixel_size = config.pixel_size_mm
+    saturation = config.saturation
+    if cam.replay is not None:
+        from flexinspect.stack import open_stack
+
+        stack = open_stack(_resolve(config_dir, cam.replay))
+        travel = travel or stack.z_range
+        pixel_size = pixel_size or stack.pixel_size_mm
+        saturation = saturation or stack.saturation
+        meta.update(stack=str(stack.directory), black_level=stack.black_level)
+    elif cam.simulated is not None:
+        from flexinspect.sim.render import SceneRenderer
+        from flexinspect.sim.scene import load_scene
+        from flexinspect.sim.truth import scene_truth
+
+        scene_path = _resolve(config_dir, cam.simulated)
+        scene, _ = load_scene(scene_path)
+        if len(scene.illumination.layers) != mb.n_layers:
+            raise InputError(
+                f"{scene_path}: the scene has {len(scene.illumination.layers)} LED layers "
+                f"but the station's modbus.n_layers is {mb.n_layers}"
+            )
+        renderer = SceneRenderer(scene)
+        travel = travel or scene.stage.travel_mm
+        pixel_size = pixel_size or scene.camera.pixel_size_mm
+        saturation = saturation or scene.sensor.saturation_value
+        meta.update(
+            scene=str(scene_path),
+            black_level=scene.sensor.black_level,
+            bit_depth=scene.sensor.bit_depth,
+            truth=scene_truth(renderer),
+        )
+    assert travel is not None and pixel_size is not None  # StationConfig checked opencv
+    for name in ("z_target", "z_actual"):
+        sig = getattr(mb.map, name)
+        if sig.data_type in RANGE:
+            rlo, rhi = RANGE[sig.data_type]
+            if not rlo <= round(travel[0] * sig.scale) <= round(travel[1] * sig.scale) <= rhi:
+                raise InputError(
+                    f"travel {travel[0]:g} .. {travel[1]:g} mm does not fit {name} "
+                    f"({sig.data_type} at {sig.scale:g} counts per mm)"
+                )
+
+    link = ModbusLink(mb)
+    link.connect()
+    try:
+        lights = ModbusLights(link, mb.map, mb.n_layers, settle_s=mb.settle_lights_s)
+        stage = ModbusStage(
+            link,
+            mb.map,
+            (float(travel[0]), float(travel[1])),
+            settle_s=mb.settle_move_s,
+            poll_interval_s=mb.poll_interval_s,
+            move_timeout_s=mb.move_timeout_s,
+        )
+        lights.off()
+        status = stage.read_status()
+        if status["fault"] > 0 and not mb.home_on_open:
+            raise stage._fault("the stage reports a fault (home it, or set home_on_open)")
+        if mb.home_on_open:
+            stage.home()
+        camera: Any
+        if stack is not None:
+            camera = ReplayFollowerCamera(stack, lights, stage)
+        elif renderer is not None:
+            camera = SimulatedFollowerCamera(renderer, lights, stage)
+        else:
+            from flexinspect.station.opencv_camera import OpenCVCamera
+
+            assert cam.opencv is not None
+            camera = OpenCVCamera(cam.opencv)
+            saturation = saturation or float(2**cam.opencv.bit_depth - 1)
+    except BaseException:
+        link.close()
+        raise
+    meta.update(
+        endpoint=f"{mb.host}:{mb.port}",
+        device_id=mb.device_id,
+        link=link,
+        round_trips=lambda: link.round_trips,
+    )
+    return Station(
+        lights=lights,
+        stage=stage,
+        camera=camera,
+        pixel_size_mm=float(pixel_size),
+        name=config.name or f"modbus:{mb.host}:{mb.port}",
+        saturation=float(saturation or 255.0),
+        meta=meta,
+    )

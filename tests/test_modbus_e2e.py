@@ -1,0 +1,158 @@
+"""The whole hardware path on loopback: a station file, a simulated Modbus device
+(in-process pymodbus server), lights and stage over TCP, a camera that follows the
+registers read back from the device.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from flexinspect.errors import HardwareError
+from flexinspect.station.config import load_station
+from flexinspect.station.lightstate import LightState
+from flexinspect.station.modbus_server import Faults, running_server
+from flexinspect.station.open import open_station_file
+from flexinspect.station.replay import replay_station
+from flexinspect.station.simulated import SimulatedStation
+from flexinspect.vision.autofocus import autofocus
+
+from .conftest import FIXTURES, ROOT, TWO_HEIGHTS
+from .modbus_alt import raw_client
+
+pytestmark = pytest.mark.timeout(60)
+
+SCENE = FIXTURES / "scenes" / "small-three-parts.yaml"
+FAST = (
+    "timeout_s: 1.0, retries: 1, retry_delay_s: 0.05, settle_move_s: 0, "
+    "settle_lights_s: 0, poll_interval_s: 0.002, move_timeout_s: 5"
+)
+
+
+def _station_file(tmp_path: Path, port: int, camera: str) -> Path:
+    path = tmp_path / "station.yaml"
+    path.write_text(
+        f"name: loopback\nmodbus: {{host: 127.0.0.1, port: {port}, device_id: 1, "
+        f"map: default, {FAST}}}\ncamera: {camera}\n"
+    )
+    return path
+
+
+def _sim_station(tmp_path: Path, port: int) -> Path:
+    return _station_file(tmp_path, port, f"{{simulated: {SCENE}}}")
+
+
+def test_autofocus_and_lights_over_tcp_with_a_simulated_camera(tmp_path: Path) -> None:
+    template = _sim_station(tmp_path, 1502)
+    config, _ = load_station(template)
+    with running_server(config, config_dir=tmp_path, speed_mm_s=200.0) as server:
+        station = open_station_file(_sim_station(tmp_path, server.port))
+        try:
+            trips = station.meta["round_trips"]
+            assert callable(trips)
+            truth = station.meta["truth"]["parts"]  # type: ignore[index]
+            chip = next(p for p in truth if p["id"] == "chip")
+            station.lights.apply(LightState.all_leds(3))
+            assert server.state.lights() == LightState.all_leds(3)
+            before = trips()
+            params: dict[str, Any] = {
+                "window": tuple(chip["bbox_px"]),
+                "start_mm": 2.0,
+                "coarse_step_mm": 0.5,
+                "fine_step_mm": 0.1,
+                "travel_mm": (-2.0, 8.0),
+            }
+            result = autofocus(station.stage, station.camera, **params)
+            assert result.focused
+            local = SimulatedStation.from_scene(SCENE)
+            local.lights.apply(LightState.all_leds(3))
+            expected = autofocus(local.stage, local.camera, **params)
+            # the same search on the same scene; z over Modbus is whole micrometres
+            assert result.z_mm == pytest.approx(expected.z_mm, abs=0.02)
+            # the device really went there
+            assert server.stage.status().z_mm == pytest.approx(station.stage.z_mm)
+            assert trips() - before >= 3 * result.acquisitions  # move + 2 read-backs each
+            station.lights.apply(LightState.backlight_only())
+            frame = station.camera.grab()
+            assert frame.shape == (240, 320)
+        finally:
+            station.close()
+        # close switched the lights off on the device
+        assert raw_client(server.port).read_holding_registers(0, 8) == [0] * 8
+
+
+def test_replay_camera_follows_the_device(tmp_path: Path) -> None:
+    camera = f"{{replay: {TWO_HEIGHTS}}}"
+    config, _ = load_station(_station_file(tmp_path, 1502, camera))
+    with running_server(config, config_dir=tmp_path) as server:
+        station = open_station_file(_station_file(tmp_path, server.port, camera))
+        local = replay_station(TWO_HEIGHTS)
+        try:
+            assert station.stage.travel_mm == local.stage.travel_mm
+            for st in (station, local):
+                st.lights.apply(LightState.all_leds(3))
+            params: dict[str, Any] = {
+                "window": (64, 0, 64, 96),
+                "coarse_step_mm": 0.5,
+                "fine_step_mm": 0.25,
+                "start_mm": 0.0,
+            }
+            over_tcp = autofocus(station.stage, station.camera, **params)
+            in_memory = autofocus(local.stage, local.camera, **params)
+            # z over Modbus is whole micrometres (the default map's int32 um)
+            assert over_tcp.z_mm == pytest.approx(in_memory.z_mm, abs=1e-3)
+            assert [v for _, v in over_tcp.curve] == pytest.approx([v for _, v in in_memory.curve])
+        finally:
+            station.close()
+
+
+def test_a_fault_mid_focus_is_a_hardware_error_and_lights_go_off(tmp_path: Path) -> None:
+    config, _ = load_station(_sim_station(tmp_path, 1502))
+    with running_server(config, config_dir=tmp_path, faults=Faults(fault_on_move=3)) as server:
+        station = open_station_file(_sim_station(tmp_path, server.port))
+        try:
+            station.lights.apply(LightState.all_leds(3))
+            with pytest.raises(HardwareError, match=r"\(fault\): the stage reports a fault"):
+                autofocus(station.stage, station.camera, start_mm=1.0, travel_mm=(-2.0, 8.0))
+        finally:
+            station.close()
+        assert raw_client(server.port).read_holding_registers(0, 8) == [0] * 8
+
+
+def test_open_refuses_a_device_that_is_not_there(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(HardwareError, match=rf"modbus 127.0.0.1:{port}: cannot connect"):
+        open_station_file(_sim_station(tmp_path, port))
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("flexinspect.vision.leads") is None,
+    reason="flexinspect.vision.leads (lead measurement) is not there yet",
+)
+def test_procedure_over_tcp_keeps_chips_and_counts_round_trips(tmp_path: Path) -> None:
+    from flexinspect.job import new_report
+    from flexinspect.procedure import Procedure
+    from flexinspect.recipe import load_recipes
+    from flexinspect.report import Source
+
+    recipes = load_recipes(sorted((ROOT / "recipes").glob("*.yaml")))
+    config, _ = load_station(_sim_station(tmp_path, 1502))
+    with running_server(config, config_dir=tmp_path, speed_mm_s=500.0) as server:
+        station = open_station_file(_sim_station(tmp_path, server.port))
+        try:
+            report = new_report(recipes, Source(kind="station", path="station.yaml"))
+            Procedure(station, recipes).run(report)
+        finally:
+            station.close()
+    local = SimulatedStation.from_scene(SCENE)
+    expected = new_report(recipes, Source(kind="simulate", path=str(SCENE)))
+    Procedure(local, recipes).run(expected)
+    assert [c.family for c in report.chips] == [c.family for c in expected.chips]
+    assert [c.verdict for c in report.chips] == [c.verdict for c in expected.chips]
