@@ -156,3 +156,34 @@ def test_procedure_over_tcp_keeps_chips_and_counts_round_trips(tmp_path: Path) -
     Procedure(local, recipes).run(expected)
     assert [c.family for c in report.chips] == [c.family for c in expected.chips]
     assert [c.verdict for c in report.chips] == [c.verdict for c in expected.chips]
+
+
+def test_record_over_modbus_then_replay_reproduces_the_report(tmp_path: Path) -> None:
+    """`record --station` writes every grab with the state and z read back from the
+    device; `run --replay` of the stack gives the same chips, verdicts and focus z."""
+    from click.testing import CliRunner
+
+    from flexinspect.cli import main
+    from flexinspect.report import Report
+
+    recipes = [str(p) for p in sorted((ROOT / "recipes").glob("*.yaml"))]
+    scene = FIXTURES / "scenes" / "inspect-defects.yaml"
+    config, _ = load_station(_station_file(tmp_path, 1502, f"{{simulated: {scene}}}"))
+    stack = tmp_path / "recording"
+    with running_server(config, config_dir=tmp_path, speed_mm_s=500.0) as server:
+        station_file = _station_file(tmp_path, server.port, f"{{simulated: {scene}}}")
+        rec = CliRunner().invoke(
+            main, ["record", *recipes, "--station", str(station_file), "--out", str(stack)]
+        )
+    assert rec.exit_code == 1, rec.stderr  # one part of the scene is good, three fail
+    live = Report.model_validate_json((stack / "report.json").read_text())
+    assert all(c.round_trips and c.round_trips > c.acquisitions for c in live.chips)
+    out = tmp_path / "replay.json"
+    rep = CliRunner().invoke(main, ["run", *recipes, "--replay", str(stack), "--out", str(out)])
+    assert rep.exit_code == 1, rep.stderr
+    replay = Report.model_validate_json(out.read_text())
+    assert len(replay.chips) == len(live.chips) == 4
+    for a, b in zip(live.chips, replay.chips, strict=True):
+        assert (a.family, a.verdict, a.failures) == (b.family, b.verdict, b.failures)
+        assert a.focus is not None and b.focus is not None
+        assert b.focus.z_mm == pytest.approx(a.focus.z_mm, abs=1e-3)
