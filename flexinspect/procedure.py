@@ -288,18 +288,10 @@ class Procedure:
         focus_window = self._focus_window(recipe, blob, geometry)
         focus = self._focus(recipe, focus_window)
         times["focus"] = time.perf_counter() - t
+        result = focus.to_dict()
         chip.focus = FocusReport(
             window_px=focus_window,
-            z_mm=focus.z_mm,
-            measure=focus.measure,
-            search=focus.search,
-            acquisitions=focus.acquisitions,
-            curve=[(float(z), float(v)) for z, v in focus.curve],
-            travel_mm=focus.travel_mm,
-            reversals=focus.reversals,
-            confidence=focus.confidence,
-            focused=focus.focused,
-            reason=focus.reason,
+            **{k: v for k, v in result.items() if k in FocusReport.model_fields},
         )
         art.focus_curve = chip.focus.curve
         # 3. illumination

@@ -8,12 +8,13 @@ them knows whether it runs on the simulator, a recorded stack or Modbus hardware
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from flexinspect.errors import InputError
+from flexinspect.errors import InputError, TravelError
 from flexinspect.station.lightstate import LightState
 
 
@@ -68,6 +69,9 @@ class Camera(Protocol):
         ...
 
 
+_Z_EPS = 1e-9
+
+
 class MemoryLights:
     """Lights whose state lives in memory (the simulated and replay backends).
 
@@ -104,6 +108,62 @@ class MemoryLights:
         if state != self._state:
             self.changes += 1
         self._state = state
+
+
+class MemoryStage:
+    """A z stage whose position lives in memory (the simulated and replay backends).
+
+    A move beyond the travel (or to a z that is not a number) raises
+    :class:`~flexinspect.errors.TravelError` before anything moves; with a resolution
+    the stage lands on the nearest step. Counts moves and the distance travelled.
+    """
+
+    def __init__(
+        self,
+        travel_mm: tuple[float, float],
+        start_mm: float,
+        *,
+        resolution_mm: float = 0.0,
+        kind: str = "stage",
+    ) -> None:
+        lo, hi = float(travel_mm[0]), float(travel_mm[1])
+        if not lo <= hi:
+            raise ValueError(f"travel_mm must be (lowest, highest), got {travel_mm}")
+        if not lo - _Z_EPS <= start_mm <= hi + _Z_EPS:
+            raise InputError(f"start z {start_mm:g} mm is outside the travel {lo:g} .. {hi:g} mm")
+        self._travel = (lo, hi)
+        self.resolution_mm = float(resolution_mm)
+        self._kind = kind
+        self._z = self._snap(float(start_mm))
+        self.moves = 0
+        self.travelled_mm = 0.0
+
+    @property
+    def z_mm(self) -> float:
+        return self._z
+
+    @property
+    def travel_mm(self) -> tuple[float, float]:
+        return self._travel
+
+    def _snap(self, z: float) -> float:
+        if self.resolution_mm > 0:
+            z = round(z / self.resolution_mm) * self.resolution_mm
+        lo, hi = self._travel
+        return min(max(round(z, 9), lo), hi)
+
+    def move_z(self, z_mm: float) -> float:
+        lo, hi = self._travel
+        z = float(z_mm)
+        if not math.isfinite(z) or not lo - _Z_EPS <= z <= hi + _Z_EPS:
+            raise TravelError(
+                f"{self._kind}: move to z = {z_mm:g} mm refused: the travel is {lo:g} .. {hi:g} mm"
+            )
+        target = self._snap(z)
+        self.moves += 1
+        self.travelled_mm += abs(target - self._z)
+        self._z = target
+        return self._z
 
 
 @dataclass

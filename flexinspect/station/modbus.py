@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
-import numpy as np
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
@@ -644,50 +643,9 @@ class ModbusStage:
 
 
 # -- cameras that follow the device ------------------------------------------------------
-
-
-class ReplayFollowerCamera:
-    """Frames from a recorded stack for the light state and z read back from the device."""
-
-    def __init__(self, stack: Any, lights: ModbusLights, stage: ModbusStage) -> None:
-        self.stack = stack
-        self.lights = lights
-        self.stage = stage
-        self.grabs = 0
-
-    def grab(self) -> np.ndarray:
-        state = self.lights.read_state()
-        z = self.stage.read_z()
-        image = self.stack.render(state, z)
-        self.grabs += 1
-        return np.asarray(image)
-
-
-class SimulatedFollowerCamera:
-    """The simulator's camera, rendering the light state and z read back from the device."""
-
-    def __init__(
-        self, renderer: Any, lights: ModbusLights, stage: ModbusStage, *, noise: bool = True
-    ) -> None:
-        from flexinspect.sim.sensor import Sensor
-
-        self.renderer = renderer
-        self.lights = lights
-        self.stage = stage
-        self.sensor = Sensor(renderer.scene.sensor, noise=noise)
-        self.grabs = 0
-
-    def grab(self) -> np.ndarray:
-        state = self.lights.read_state()
-        z = self.stage.read_z()
-        frame = self.sensor.expose(self.renderer.compose(state, z))
-        self.grabs += 1
-        return np.asarray(frame)
-
-    def render(self, state: LightState, z_mm: float) -> np.ndarray:
-        """A frame of ``state`` at ``z_mm`` without touching the device."""
-        return np.asarray(self.sensor.expose(self.renderer.compose(state, z_mm)))
-
+# The replay and simulated cameras with ``read_back=True``: they answer for the light
+# state and z read back from the device (the light registers and the z actual), not for
+# what was commanded.
 
 # -- the station -------------------------------------------------------------------------
 
@@ -774,9 +732,13 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
             stage.home()
         camera: Any
         if stack is not None:
-            camera = ReplayFollowerCamera(stack, lights, stage)
+            from flexinspect.station.replay import ReplayCamera
+
+            camera = ReplayCamera(stack, lights, stage, read_back=True)
         elif renderer is not None:
-            camera = SimulatedFollowerCamera(renderer, lights, stage)
+            from flexinspect.station.simulated import SimulatedCamera
+
+            camera = SimulatedCamera(renderer, lights, stage, read_back=True)
         else:
             from flexinspect.station.opencv_camera import OpenCVCamera
 

@@ -11,15 +11,15 @@ camera answers ``grab()`` from the stack for the current light state and z (see
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from flexinspect.errors import InputError, TravelError
+from flexinspect.errors import InputError
 from flexinspect.stack import Stack, open_stack
-from flexinspect.station.base import MemoryLights, Station
+from flexinspect.station.base import MemoryLights, MemoryStage, Station
 
 DEFAULT_LAYERS = 3
-_EPS = 1e-9
 
 
 class ReplayLights(MemoryLights):
@@ -29,49 +29,34 @@ class ReplayLights(MemoryLights):
         super().__init__(n_layers, kind="replay station")
 
 
-class ReplayStage:
-    """A z stage in memory with travel limits; counts moves and travel."""
+class ReplayStage(MemoryStage):
+    """A z stage in memory with the stack's travel; counts moves and travel."""
 
     def __init__(self, travel_mm: tuple[float, float], start_mm: float) -> None:
-        lo, hi = travel_mm
-        if not lo <= start_mm <= hi:
-            raise InputError(f"start z {start_mm:g} mm is outside the travel {lo:g} .. {hi:g} mm")
-        self._travel = (float(lo), float(hi))
-        self._z = float(start_mm)
-        self.moves = 0
-        self.travelled_mm = 0.0
-
-    @property
-    def z_mm(self) -> float:
-        return self._z
-
-    @property
-    def travel_mm(self) -> tuple[float, float]:
-        return self._travel
-
-    def move_z(self, z_mm: float) -> float:
-        lo, hi = self._travel
-        if not (lo - _EPS <= z_mm <= hi + _EPS):
-            raise TravelError(
-                f"move to z = {z_mm:g} mm refused: the stage travel is {lo:g} .. {hi:g} mm"
-            )
-        self.moves += 1
-        self.travelled_mm += abs(z_mm - self._z)
-        self._z = float(z_mm)
-        return self._z
+        super().__init__(travel_mm, start_mm, kind="replay stage")
 
 
 class ReplayCamera:
-    """A camera answering from a stack for the lights' state and the stage's z."""
+    """A camera answering from a stack for the lights' state and the stage's z.
 
-    def __init__(self, stack: Stack, lights: ReplayLights, stage: ReplayStage) -> None:
+    With ``read_back``, the state and z are read back from the devices
+    (``lights.read_state()``, ``stage.read_z()``: a Modbus station's registers), so the
+    frame is the one for where the station really is.
+    """
+
+    def __init__(self, stack: Stack, lights: Any, stage: Any, *, read_back: bool = False) -> None:
         self.stack = stack
         self.lights = lights
         self.stage = stage
+        self.read_back = read_back
         self.grabs = 0
 
     def grab(self) -> np.ndarray:
-        image = self.stack.render(self.lights.state, self.stage.z_mm)
+        if self.read_back:
+            state, z = self.lights.read_state(), self.stage.read_z()
+        else:
+            state, z = self.lights.state, self.stage.z_mm
+        image = self.stack.render(state, z)
         self.grabs += 1
         return image
 

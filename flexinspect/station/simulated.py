@@ -28,12 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from flexinspect.errors import TravelError
 from flexinspect.sim.render import SceneRenderer
 from flexinspect.sim.scene import Scene, StageModel, load_scene
 from flexinspect.sim.sensor import Sensor
 from flexinspect.sim.truth import scene_truth
-from flexinspect.station.base import MemoryLights, Station
+from flexinspect.station.base import MemoryLights, MemoryStage, Station
 from flexinspect.station.lightstate import LightState
 
 
@@ -44,68 +43,51 @@ class SimulatedLights(MemoryLights):
         super().__init__(n_layers, kind="simulated station")
 
 
-class SimulatedStage:
-    """The z stage: a position in memory, travel-checked before it moves."""
+class SimulatedStage(MemoryStage):
+    """The z stage: a position in memory, travel-checked before it moves, landing on the
+    nearest step of its resolution."""
 
     def __init__(
         self, travel_mm: tuple[float, float], start_z_mm: float = 0.0, resolution_mm: float = 0.0
     ) -> None:
-        lo, hi = float(travel_mm[0]), float(travel_mm[1])
-        if not lo < hi:
-            raise ValueError(f"travel_mm must be (lowest, highest), got {travel_mm}")
-        self._travel = (lo, hi)
-        self.resolution_mm = float(resolution_mm)
-        self._z = self._snap(float(start_z_mm))
-        self.moves = 0
+        super().__init__(travel_mm, start_z_mm, resolution_mm=resolution_mm, kind="simulated stage")
 
     @classmethod
     def from_model(cls, model: StageModel) -> SimulatedStage:
         return cls(model.travel_mm, model.start_z_mm, model.resolution_mm)
 
-    @property
-    def z_mm(self) -> float:
-        return self._z
-
-    @property
-    def travel_mm(self) -> tuple[float, float]:
-        return self._travel
-
-    def _snap(self, z: float) -> float:
-        if self.resolution_mm > 0:
-            z = round(z / self.resolution_mm) * self.resolution_mm
-        return round(z, 9)
-
-    def move_z(self, z_mm: float) -> float:
-        """Move to ``z_mm`` (to the nearest step when the stage has a resolution)."""
-        lo, hi = self._travel
-        z = float(z_mm)
-        if not np.isfinite(z) or not lo - 1e-9 <= z <= hi + 1e-9:
-            raise TravelError(f"simulated stage: z = {z_mm} mm is beyond the travel {lo}..{hi} mm")
-        self._z = min(max(self._snap(z), lo), hi)
-        self.moves += 1
-        return self._z
-
 
 class SimulatedCamera:
-    """A camera that renders the scene under the lights' state at the stage's z."""
+    """A camera that renders the scene under the lights' state at the stage's z.
+
+    With ``read_back``, the state and z are read back from the devices
+    (``lights.read_state()``, ``stage.read_z()``: a Modbus station's registers), so that
+    a test exercises the whole loop from the registers to the image.
+    """
 
     def __init__(
         self,
         renderer: SceneRenderer,
-        lights: SimulatedLights,
-        stage: SimulatedStage,
+        lights: Any,
+        stage: Any,
         *,
         noise: bool = True,
+        read_back: bool = False,
     ) -> None:
         self.renderer = renderer
         self.lights = lights
         self.stage = stage
+        self.read_back = read_back
         self.sensor = Sensor(renderer.scene.sensor, noise=noise)
         self.grabs = 0
 
     def grab(self) -> np.ndarray:
         """One frame (uint8 or uint16, rows x columns) of the current state and z."""
-        signal = self.renderer.compose(self.lights.state, self.stage.z_mm)
+        if self.read_back:
+            state, z = self.lights.read_state(), self.stage.read_z()
+        else:
+            state, z = self.lights.state, self.stage.z_mm
+        signal = self.renderer.compose(state, z)
         self.grabs += 1
         return self.sensor.expose(signal)
 
