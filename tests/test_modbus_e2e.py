@@ -186,4 +186,5 @@ def test_record_over_modbus_then_replay_reproduces_the_report(tmp_path: Path) ->
     for a, b in zip(live.chips, replay.chips, strict=True):
         assert (a.family, a.verdict, a.failures) == (b.family, b.verdict, b.failures)
         assert a.focus is not None and b.focus is not None
-        assert b.focus.z_mm == pytest.approx(a.focus.z_mm, abs=1e-3)
+        # the device speaks whole micrometres: the estimates agree to a few of them
+        assert b.focus.z_mm == pytest.approx(a.focus.z_mm, abs=5e-3)

@@ -14,8 +14,10 @@ def backlight_with(rects: list[tuple[float, float, float, float, float]]) -> np.
     k = 8  # supersampling: exact area coverage at the edges
     big = np.full((200 * k, 300 * k), 230, np.uint8)
     for cx, cy, length, width, angle in rects:
-        # pixel centres are at integer coordinates: pixel i covers [i - 0.5, i + 0.5)
-        box = cv2.boxPoints((((cx + 0.5) * k, (cy + 0.5) * k), (length * k, width * k), angle))
+        # pixel centres are at integer coordinates: pixel i covers [i - 0.5, i + 0.5), so
+        # sub-pixel j covers [j, j + 1) / k in big coordinates centred at j (cv2's own)
+        centre = ((cx + 0.5) * k - 0.5, (cy + 0.5) * k - 0.5)
+        box = cv2.boxPoints((centre, (length * k, width * k), angle))
         cv2.fillPoly(big, [np.round(box * 16).astype(np.int32)], 20, cv2.LINE_8, shift=4)
     return cv2.resize(big, (300, 200), interpolation=cv2.INTER_AREA)
 
@@ -29,13 +31,15 @@ def test_rotated_rectangle_size_and_angle(
     seg = segment(img, margin_px=5)
     assert len(seg.blobs) == 1
     blob = seg.blobs[0]
-    assert blob.length_px == pytest.approx(length, abs=0.5)
-    assert blob.width_px == pytest.approx(width, abs=0.5)
+    # the test's rasteriser fills its boundary sub-pixels (+1/8 px a side), and a
+    # near-axis edge's iso-contour has corner chamfers: within 3/4 of a pixel
+    assert blob.length_px == pytest.approx(length, abs=0.75)
+    assert blob.width_px == pytest.approx(width, abs=0.75)
     diff = (blob.angle_deg - angle + 90) % 180 - 90
     if length - width > 4:
         assert abs(diff) < 1.0
-    # the centroid is of the binary mask: within half a pixel
-    assert blob.centroid_px == pytest.approx((150 + dx, 100 + dy), abs=0.5)
+    # the centroid is weighted by coverage: sub-pixel
+    assert blob.centroid_px == pytest.approx((150 + dx, 100 + dy), abs=0.1)
     x, y, w, h = blob.window_px
     bx, by, bw, bh = blob.bbox_px
     assert (x, y, w, h) == (bx - 5, by - 5, bw + 10, bh + 10)

@@ -347,7 +347,8 @@ def test_replay_station_travel_start_and_grab(tmp_path: Path) -> None:
     station.lights.apply(ALL_ON)
     assert station.stage.move_z(2.0) == 2.0
     assert station.camera.grab()[0, 0] == 2
-    with pytest.raises(TravelError, match="replay stage: move to z = 3.5 mm refused: the travel is 1 "):
+    refused = "replay stage: move to z = 3.5 mm refused: the travel is 1 "
+    with pytest.raises(TravelError, match=refused):
         station.stage.move_z(3.5)
     assert station.stage.z_mm == 2.0  # refused before anything moved
     with pytest.raises(InputError, match="lights layer 4, but the replay station has 3 LED layers"):

@@ -27,7 +27,8 @@ class Blob:
     """One segmented object.
 
     ``bbox_px`` and ``window_px`` are ``(x, y, w, h)``: column and row of the top-left
-    corner, width and height. ``centroid_px`` is ``(x, y)``. ``rect_px`` is the silhouette's
+    corner, width and height. ``centroid_px`` is ``(x, y)``, weighted by the pixels'
+    coverage (sub-pixel). ``rect_px`` is the silhouette's
     minimum-area rotated rectangle: its long side ``length_px``, short side
     ``width_px``, and ``angle_deg`` of the long side against the image x axis, in
     (-90, 90].
@@ -139,8 +140,9 @@ def segment(
     if close_px:
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * close_px + 1,) * 2)
         binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, kernel)
-    n, labels, stats, centroids = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     background = float(img[~binary.astype(bool)].mean()) if n > 1 else level
+    foreground = float(img[binary.astype(bool)].mean()) if n > 1 else level
     rows, cols = img.shape
     blobs: list[Blob] = []
     rejected: list[tuple[Window, int, str]] = []
@@ -154,6 +156,7 @@ def segment(
             rejected.append((bbox, area, f"area {area} px > {max_area_px} px"))
             continue
         (rw, rh), angle = _silhouette_rect(img, labels, label, bbox, level, background)
+        centroid = _coverage_centroid(img, labels, label, bbox, background, foreground)
         length, width = (rw, rh) if rw >= rh else (rh, rw)
         angle = float(angle) if rw >= rh else float(angle) + 90.0
         angle = (angle + 90.0) % 180.0 - 90.0
@@ -166,7 +169,7 @@ def segment(
                 label=label,
                 bbox_px=bbox,
                 window_px=(x0, y0, x1 - x0, y1 - y0),
-                centroid_px=(float(centroids[label][0]), float(centroids[label][1])),
+                centroid_px=centroid,
                 area_px=area,
                 length_px=float(length),
                 width_px=float(width),
@@ -175,6 +178,37 @@ def segment(
             )
         )
     return Segmentation(blobs=blobs, threshold=level, mask=binary.astype(bool), rejected=rejected)
+
+
+def _coverage_centroid(
+    img: np.ndarray,
+    labels: np.ndarray,
+    label: int,
+    bbox: Window,
+    background: float,
+    foreground: float,
+) -> tuple[float, float]:
+    """The blob's centroid weighted by how much of each pixel it covers.
+
+    A pixel's coverage is where its grey level lies between the background and the
+    object's mean (0 to 1), over the blob and a 2-pixel ring around it (other blobs
+    blanked): exact for a uniform silhouette, where the binary mask's centroid is off by
+    up to half a pixel along a slightly tilted edge.
+    """
+    x, y, w, h = bbox
+    rows, cols = img.shape
+    x0, y0, x1, y1 = max(x - 2, 0), max(y - 2, 0), min(x + w + 2, cols), min(y + h + 2, rows)
+    sub = img[y0:y1, x0:x1].astype(np.float64)
+    lab = labels[y0:y1, x0:x1]
+    span = background - foreground
+    if span == 0:
+        return (x + (w - 1) / 2, y + (h - 1) / 2)
+    cover = np.clip((background - sub) / span, 0.0, 1.0)
+    cover[(lab != label) & (lab != 0)] = 0.0
+    m = cv2.moments(cover.astype(np.float32))
+    if m["m00"] <= 0:
+        return (x + (w - 1) / 2, y + (h - 1) / 2)
+    return (x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"])
 
 
 def _silhouette_rect(
