@@ -44,6 +44,11 @@ test: $(STAMP_TEST)
 bench: $(STAMP_RUN)
 	$(BIN)/python bench/measures.py
 	$(BIN)/python bench/autofocus.py
+	$(BIN)/python bench/simulate.py
+	$(BIN)/python bench/fig4_5.py
+	$(BIN)/python bench/leads.py
+	$(BIN)/python bench/run.py
+	$(BIN)/python bench/table1.py
 
 fixtures: $(STAMP_RUN)
 	$(BIN)/python tools/make_fixture_stack.py
