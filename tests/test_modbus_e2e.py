@@ -188,3 +188,41 @@ def test_record_over_modbus_then_replay_reproduces_the_report(tmp_path: Path) ->
         assert a.focus is not None and b.focus is not None
         # the device speaks whole micrometres: the estimates agree to a few of them
         assert b.focus.z_mm == pytest.approx(a.focus.z_mm, abs=5e-3)
+
+
+@pytest.mark.parametrize(
+    ("faults", "said"),
+    [
+        (Faults(fault_on_move=12), "fault"),
+        (Faults(stall_after_moves=11), "never arrived"),
+    ],
+)
+def test_a_station_fault_mid_run_exits_3_and_keeps_the_chips(
+    tmp_path: Path, faults: Faults, said: str
+) -> None:
+    """A fault in a later chip: exit status 3, one error line naming what happened, the
+    report keeps every chip inspected before it (marked interrupted), lights off."""
+    import json
+
+    from click.testing import CliRunner
+
+    from flexinspect.cli import main
+
+    recipes = [str(p) for p in sorted((ROOT / "recipes").glob("*.yaml"))]
+    scene = FIXTURES / "scenes" / "inspect-defects.yaml"
+    config, _ = load_station(_station_file(tmp_path, 1502, f"{{simulated: {scene}}}"))
+    out = tmp_path / "report.json"
+    with running_server(config, config_dir=tmp_path, speed_mm_s=500.0, faults=faults) as srv:
+        station_file = _station_file(tmp_path, srv.port, f"{{simulated: {scene}}}")
+        result = CliRunner().invoke(
+            main, ["run", *recipes, "--station", str(station_file), "--out", str(out), "--quiet"]
+        )
+        lights_after = srv.state.lights()
+    assert result.exit_code == 3, result.stderr
+    errors = [line for line in result.stderr.splitlines() if line.startswith("flexinspect:")]
+    assert len(errors) == 1 and said in errors[0], result.stderr
+    data = json.loads(out.read_text())
+    assert data["interrupted"] is True and said in data["error"]
+    assert 1 <= len(data["chips"]) < 4
+    assert all(c["verdict"] in ("pass", "fail") and c["round_trips"] > 0 for c in data["chips"])
+    assert lights_after.is_off()
