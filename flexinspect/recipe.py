@@ -217,15 +217,15 @@ class Illumination(_Model):
         return list(self.candidates)
 
 
-SIDES = {"dual": 2, "two-terminal": 2, "quad": 4}
+SIDES = {"dual": 2, "two-terminal": 2}
 
 
 class Leads(_Model):
     """The leads: a chip's terminations and a capacitor's terminals count as leads."""
 
-    layout: Literal["dual", "two-terminal", "quad"] = Field(
+    layout: Literal["dual", "two-terminal"] = Field(
         description="dual: rows on the two long sides; two-terminal: one lead at each end; "
-        "quad: rows on all four sides."
+        "(Rows on all four sides, QFP, are not measured yet.)"
     )
     count: PositiveInt
     per_side: PositiveInt
