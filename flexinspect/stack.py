@@ -159,11 +159,18 @@ def read_image(path: str | Path) -> np.ndarray:
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if image is None:
         raise InputError(f"{path}: cannot decode the image (expected PNG, TIFF or JPEG)")
+    image = to_gray(image)
+    if image.dtype not in (np.uint8, np.uint16):
+        raise InputError(f"{path}: {image.dtype} image, expected 8- or 16-bit grayscale")
+    return image
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """A colour (BGR or BGRA, as OpenCV decodes and captures) or one-channel image as a
+    contiguous 2-D grayscale array (ITU-R BT.601 weights)."""
     if image.ndim == 3:
         code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
         image = image[:, :, 0] if image.shape[2] == 1 else cv2.cvtColor(image, code)
-    if image.dtype not in (np.uint8, np.uint16):
-        raise InputError(f"{path}: {image.dtype} image, expected 8- or 16-bit grayscale")
     return np.ascontiguousarray(image)
 
 

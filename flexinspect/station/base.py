@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -164,6 +164,15 @@ class MemoryStage:
         self.travelled_mm += abs(target - self._z)
         self._z = target
         return self._z
+
+
+def where_station_is(lights: Any, stage: Any, *, read_back: bool) -> tuple[LightState, float]:
+    """The light state and z a camera should answer for: what was applied and where the
+    stage is, or, with ``read_back``, what the devices report (``lights.read_state()``,
+    ``stage.read_z()``: a Modbus station's registers)."""
+    if read_back:
+        return lights.read_state(), stage.read_z()
+    return lights.state, stage.z_mm
 
 
 @dataclass

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from flexinspect.errors import HardwareError
+from flexinspect.stack import to_gray
 from flexinspect.station.config import OpenCVCamera as OpenCVConfig
 
 log = logging.getLogger(__name__)
@@ -50,13 +51,11 @@ class OpenCVCamera:
         ok, frame = self.capture.read()
         if not ok or frame is None:
             raise HardwareError(f"{self.name}: no frame (the camera stopped answering)")
-        if frame.ndim == 3:
-            code = cv2.COLOR_BGRA2GRAY if frame.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-            frame = frame[:, :, 0] if frame.shape[2] == 1 else cv2.cvtColor(frame, code)
+        frame = to_gray(frame)
         if frame.dtype not in (np.uint8, np.uint16):
             raise HardwareError(f"{self.name}: {frame.dtype} frames, expected 8 or 16 bit")
         self.grabs += 1
-        return np.ascontiguousarray(frame)
+        return frame
 
     def close(self) -> None:
         self.capture.release()

@@ -17,7 +17,7 @@ import numpy as np
 
 from flexinspect.errors import InputError
 from flexinspect.stack import Stack, open_stack
-from flexinspect.station.base import MemoryLights, MemoryStage, Station
+from flexinspect.station.base import MemoryLights, MemoryStage, Station, where_station_is
 
 DEFAULT_LAYERS = 3
 
@@ -52,10 +52,7 @@ class ReplayCamera:
         self.grabs = 0
 
     def grab(self) -> np.ndarray:
-        if self.read_back:
-            state, z = self.lights.read_state(), self.stage.read_z()
-        else:
-            state, z = self.lights.state, self.stage.z_mm
+        state, z = where_station_is(self.lights, self.stage, read_back=self.read_back)
         image = self.stack.render(state, z)
         self.grabs += 1
         return image

@@ -32,7 +32,7 @@ from flexinspect.sim.render import SceneRenderer
 from flexinspect.sim.scene import Scene, StageModel, load_scene
 from flexinspect.sim.sensor import Sensor
 from flexinspect.sim.truth import scene_truth
-from flexinspect.station.base import MemoryLights, MemoryStage, Station
+from flexinspect.station.base import MemoryLights, MemoryStage, Station, where_station_is
 from flexinspect.station.lightstate import LightState
 
 
@@ -83,10 +83,7 @@ class SimulatedCamera:
 
     def grab(self) -> np.ndarray:
         """One frame (uint8 or uint16, rows x columns) of the current state and z."""
-        if self.read_back:
-            state, z = self.lights.read_state(), self.stage.read_z()
-        else:
-            state, z = self.lights.state, self.stage.z_mm
+        state, z = where_station_is(self.lights, self.stage, read_back=self.read_back)
         signal = self.renderer.compose(state, z)
         self.grabs += 1
         return self.sensor.expose(signal)
