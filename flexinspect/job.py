@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from flexinspect import __version__
-from flexinspect.errors import FlexinspectError
+from flexinspect.errors import FlexinspectError, InputError
 from flexinspect.procedure import ChipArtifacts, Procedure, Progress
 from flexinspect.recipe import LoadedRecipe, load_recipes
 from flexinspect.record import start_recording
@@ -40,6 +41,19 @@ def exit_code_of(report: Report) -> int:
     if not report.chips:
         return EXIT_FAIL
     return EXIT_OK if all(c.verdict == "pass" for c in report.chips) else EXIT_FAIL
+
+
+def check_writable(out: Path) -> None:
+    """Refuse, before anything runs, a report path that cannot be written."""
+    where = out.parent if str(out.parent) else Path(".")
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out: cannot create {where} ({exc.strerror or exc})") from None
+    if out.is_dir():
+        raise InputError(f"--out: {out} is a directory; expected the report's file name")
+    if not os.access(where, os.W_OK):
+        raise InputError(f"--out: {where} is not writable")
 
 
 def new_report(recipes: list[LoadedRecipe], source: Source) -> Report:
@@ -75,6 +89,7 @@ def run_job(
     t0 = time.perf_counter()
     out = Path(out)
     recipes = load_recipes(list(recipe_paths))
+    check_writable(out)
     station = open_station()
     source.name = source.name or station.name
     report = new_report(recipes, source)

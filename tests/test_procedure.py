@@ -264,3 +264,15 @@ def test_bad_recipe_stops_before_anything_runs(tmp_path: Path) -> None:
     assert result.exit_code == 2
     assert "autofocus.fine_stepmm: unknown key" in result.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+def test_an_unwritable_report_path_is_refused_before_the_run(tmp_path: Path) -> None:
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    out = blocked / "sub" / "r.json"  # a directory cannot be made below a file
+    result = CliRunner().invoke(
+        main, ["run", *RECIPES, "--simulate", str(SCENES / "inspect-empty.yaml"), "--out", str(out)]
+    )
+    assert result.exit_code == 2
+    assert result.stderr.strip().startswith(f"flexinspect: error: --out: cannot create {blocked}")
+    assert "segmented" not in result.stderr  # nothing ran
