@@ -458,9 +458,24 @@ def _crossing(x: np.ndarray, q: np.ndarray, level: float, from_start: bool) -> f
     return float(x[j - 1] + t * (x[j] - x[j - 1]))
 
 
+def _between(x: np.ndarray, q: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """The samples of ``q`` whose positions lie in [lo, hi]; ``x`` is ascending (every
+    profile here is sampled on an arange), so this is a slice, not a mask."""
+    a, b = (lo, hi) if lo <= hi else (hi, lo)
+    i0 = int(np.searchsorted(x, a, side="left"))
+    i1 = int(np.searchsorted(x, b, side="right"))
+    return q[i0:i1]
+
+
 def _median_between(x: np.ndarray, q: np.ndarray, lo: float, hi: float) -> float | None:
-    sel = (x >= min(lo, hi)) & (x <= max(lo, hi))
-    return float(np.median(q[sel])) if sel.sum() >= 3 else None
+    v = _between(x, q, lo, hi)
+    n = len(v)
+    if n < 3:
+        return None
+    # np.median's overhead dominates on these few samples: sort them instead
+    v = np.sort(v)
+    m = n // 2
+    return float(v[m]) if n % 2 else 0.5 * (float(v[m - 1]) + float(v[m]))
 
 
 @dataclass(frozen=True)
@@ -558,8 +573,8 @@ def _bright_run(
 def _percentile_between(
     x: np.ndarray, q: np.ndarray, lo: float, hi: float, pct: float
 ) -> float | None:
-    sel = (x >= min(lo, hi)) & (x <= max(lo, hi))
-    return float(np.percentile(q[sel], pct)) if sel.sum() >= 3 else None
+    v = _between(x, q, lo, hi)
+    return float(np.percentile(v, pct)) if len(v) >= 3 else None
 
 
 @dataclass(frozen=True)
