@@ -98,9 +98,10 @@ def plot_focus_curve(
 
     fig, ax = plt.subplots(figsize=(5.0, 3.2), dpi=100)
     if curve:
-        zs, fs = zip(*curve, strict=True)
-        top = max(fs) or 1.0
-        ax.plot(zs, [f / top for f in fs], "o-", ms=3, lw=0.8, label="visited, in order")
+        top = max(f for _, f in curve) or 1.0
+        ordered = sorted(curve)
+        ax.plot([z for z, _ in ordered], [f / top for _, f in ordered], "o-", ms=3, lw=0.8,
+                label="measured (numbers: visiting order)")  # fmt: skip
         for i, (z, f) in enumerate(curve):
             ax.annotate(
                 str(i + 1), (z, f / top), fontsize=6, xytext=(2, 2), textcoords="offset points"
