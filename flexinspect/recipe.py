@@ -43,6 +43,11 @@ class Tolerance(_Model):
     min: float | None = None
     nom: float
     max: float | None = None
+    optional: bool = Field(
+        False,
+        description="When true, a chip on which this characteristic cannot be measured "
+        "gets a note; otherwise its verdict is error (never pass unmeasured).",
+    )
 
     @model_validator(mode="after")
     def _ordered(self) -> Tolerance:

@@ -119,6 +119,50 @@ class BodyReport(_Model):
     angle_deg: float
 
 
+#: The vocabulary of a finding's ``check``: what was compared with the recipe.
+CHECKS = (
+    "missing_lead",
+    "extra_lead",
+    "bent_lead",
+    "pitch",
+    "width",
+    "length",
+    "body_length",
+    "body_width",
+    "focus",
+    "illumination",
+    "unmeasured",
+    "segmentation",
+    "recipe_match",
+    "border",
+    "measurement",
+    "drift",
+)
+Check = Literal[CHECKS]  # type: ignore[valid-type]
+
+
+class LeadRef(_Model):
+    side: str
+    index: int
+
+
+class Finding(_Model):
+    """One failure or note of a chip, as data: what was checked, on which lead, the
+    measured value against its limits, and the sentence that ``failures`` or ``notes``
+    carries."""
+
+    check: Check = Field(description="What was checked (a fixed vocabulary).")
+    severity: Literal["failure", "note"] = Field(
+        description="A failure decides the verdict; a note is reported only."
+    )
+    lead: LeadRef | None = Field(None, description="The lead, where there is one.")
+    measured: float | None = None
+    min: float | None = None
+    max: float | None = None
+    unit: str | None = Field(None, description="Of measured, min and max (mm, deg, ...).")
+    message: str
+
+
 class ChipReport(_Model):
     id: int
     family: str | None
@@ -136,6 +180,9 @@ class ChipReport(_Model):
     verdict: Verdict
     failures: list[str] = Field(default_factory=list)
     notes: list[str] = Field(default_factory=list, description="Findings that do not fail.")
+    findings: list[Finding] = Field(
+        default_factory=list, description="Every failure and note as an object."
+    )
     durations_s: dict[str, float] = Field(default_factory=dict)
     acquisitions: int = 0
     round_trips: int | None = None
