@@ -17,7 +17,7 @@ later chip loses nothing already measured.
 
 from __future__ import annotations
 
-import itertools
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,11 +26,13 @@ from typing import Any
 import cv2
 import numpy as np
 
+from flexinspect.judge import focus_finding, judge_leads, split, verdict_of
 from flexinspect.recipe import LoadedRecipe, Recipe
 from flexinspect.report import (
     BodyReport,
     CandidateReport,
     ChipReport,
+    Finding,
     FocusReport,
     IlluminationReport,
     LeadReport,
@@ -150,6 +152,7 @@ class Procedure:
         self.station_s: dict[str, float] = {}
         self._grabs = 0
         self._shape: tuple[int, int] | None = None
+        self._backlight: np.ndarray | None = None
 
     # -- the station, counted -----------------------------------------------------------
 
@@ -220,6 +223,7 @@ class Procedure:
             self.station.stage.move_z(seg.z_mm)
         image = self._grab()
         self._shape = (int(image.shape[0]), int(image.shape[1]))
+        self._backlight = image
         min_area = min(r.recipe.segmentation.min_area_mm2 for r in self.recipes)
         max_area = max(r.recipe.segmentation.max_area_mm2 for r in self.recipes)
         margin = max(r.recipe.segmentation.margin_mm for r in self.recipes)
@@ -267,9 +271,20 @@ class Procedure:
         )
         art = ChipArtifacts(chip=chip)
         if blob.touches_border:
-            chip.failures.append("touches the image border: not inspected")
+            self._conclude(
+                chip,
+                [
+                    Finding(
+                        check="border",
+                        severity="error",
+                        message="touches the image border: not inspected",
+                    )
+                ],
+            )
         elif match.recipe is None:
-            chip.failures.append(match.reason)
+            self._conclude(
+                chip, [Finding(check="recipe_match", severity="error", message=match.reason)]
+            )
         else:
             self._inspect_chip(art, blob, match.recipe)
         chip.acquisitions = self._grabs - grabs0
@@ -306,23 +321,59 @@ class Procedure:
         t = time.perf_counter()
         if measurement is None:
             measurement = self._measure(best_image, blob, geometry)
+        measurement, sources = self._body_from_silhouette(recipe, measurement, geometry)
         art.measurement = measurement
-        failures, notes = judge(recipe, measurement)
+        findings = judge_leads(recipe, measurement)
         times["inspect"] = time.perf_counter() - t + verify_s
         chip.leads = leads_report(recipe, measurement)
         chip.body = BodyReport(
             length_mm=measurement.body_length_mm,
             width_mm=measurement.body_width_mm,
             angle_deg=measurement.angle_deg,
+            length_source=sources[0],
+            width_source=sources[1],
         )
         if not focus.focused:
-            failures.insert(0, f"not in focus: {focus.reason or 'no significant peak'}")
+            findings.insert(0, focus_finding(focus.reason))
+        self._conclude(chip, findings)
+
+    @staticmethod
+    def _conclude(chip: ChipReport, findings: list[Finding]) -> None:
+        chip.findings.extend(findings)
+        failures, notes = split(findings)
         chip.failures.extend(failures)
         chip.notes.extend(notes)
-        if not focus.focused:
-            chip.verdict = "error"
-        else:
-            chip.verdict = "fail" if failures else "pass"
+        chip.verdict = verdict_of(chip.findings)
+
+    def _body_from_silhouette(
+        self, recipe: Recipe, m: vl.LeadMeasurement, geometry: vl.LeadGeometry
+    ) -> tuple[vl.LeadMeasurement, tuple[str | None, str | None]]:
+        """Fill the body sides the lit image did not show from the backlight silhouette
+        (along a gull-wing part's rows the silhouette is the body); which image each
+        side came from."""
+        length, width = m.body_length_mm, m.body_width_mm
+        sources: list[str | None] = [
+            "lit" if length is not None else None,
+            "lit" if width is not None else None,
+        ]
+        if (length is None or width is None) and self._backlight is not None:
+            t = time.perf_counter()
+            sil = vl.silhouette_body(
+                self._backlight,
+                geometry,
+                m.center_px,
+                m.angle_deg,
+                self.station.pixel_size_mm,
+                polarity=recipe.segmentation.polarity,
+                full_scale=self.station.saturation,
+            )
+            self.kernel_s["inspect"] = self.kernel_s.get("inspect", 0.0) + time.perf_counter() - t
+            if length is None and sil[0] is not None:
+                length, sources[0] = sil[0], "silhouette"
+            if width is None and sil[1] is not None:
+                width, sources[1] = sil[1], "silhouette"
+            m = dataclasses.replace(m, body_length_mm=length, body_width_mm=width)
+        return m, (sources[0], sources[1])
 
     def _measure(
         self, image: np.ndarray, blob: Blob, geometry: vl.LeadGeometry
@@ -494,91 +545,14 @@ class _TimedStage:
             self._procedure._station_time("move", t)
 
 
-def judge(recipe: Recipe, m: Any) -> tuple[list[str], list[str]]:
-    """Compare a lead measurement with the recipe: (failures, notes).
-
-    Each finding has a category of :data:`flexinspect.recipe.FAILURES`; those the
-    recipe's ``fail_on`` lists are failures, the others notes.
-    """
-    spec = recipe.inspection
-    leads = spec.leads
-    findings: list[tuple[str, str]] = []
-    for miss in m.missing:
-        findings.append(("missing_lead", f"lead {miss[0]}{miss[1]} missing"))
-    for extra in m.extra:
-        findings.append(
-            ("extra_lead", f"extra lead on side {extra.side} at {_xy(extra.center_mm)} mm")
-        )
-    for lead in m.leads:
-        name = f"lead {lead.side}{lead.index}"
-        if not leads.width_mm.contains(lead.width_mm):
-            findings.append(
-                (
-                    "width",
-                    f"{name} width {lead.width_mm:.3f} mm outside {leads.width_mm.describe()}",
-                )
-            )
-        if not leads.length_mm.contains(lead.length_mm):
-            findings.append(
-                (
-                    "length",
-                    f"{name} length {lead.length_mm:.3f} mm outside {leads.length_mm.describe()}",
-                )
-            )
-        worst = max(abs(lead.offset_mm), abs(lead.row_offset_mm))
-        if worst > leads.max_offset_mm:
-            findings.append(
-                (
-                    "bent_lead",
-                    f"{name} bent: {worst:.3f} mm off its nominal place (max "
-                    f"{leads.max_offset_mm:g} mm)",
-                )
-            )
-    if leads.pitch_mm is not None:
-        for side, a, b, pitch in neighbour_pitches(m.leads):
-            if not leads.pitch_mm.contains(pitch):
-                findings.append(
-                    (
-                        "pitch",
-                        f"pitch {pitch:.3f} mm between leads {side}{a} and {side}{b} outside "
-                        f"{leads.pitch_mm.describe()}",
-                    )
-                )
-    if spec.body is not None:
-        for label, value, tol in (
-            ("length", m.body_length_mm, spec.body.length_mm),
-            ("width", m.body_width_mm, spec.body.width_mm),
-        ):
-            if value is not None and not tol.contains(value):
-                findings.append(("body", f"body {label} {value:.3f} mm outside {tol.describe()}"))
-    failures = [text for cat, text in findings if cat in spec.fail_on]
-    notes = [text for cat, text in findings if cat not in spec.fail_on]
-    return failures, notes
-
-
-def neighbour_pitches(leads: list[Any]) -> list[tuple[str, int, int, float]]:
-    """Centre distances of neighbouring leads (consecutive nominal positions) per side."""
-    out = []
-    by_side: dict[str, list[Any]] = {}
-    for lead in leads:
-        by_side.setdefault(lead.side, []).append(lead)
-    for side, row in by_side.items():
-        row = sorted(row, key=lambda lead: lead.index)
-        for a, b in itertools.pairwise(row):
-            if b.index - a.index != 1:
-                continue
-            d = float(np.hypot(b.center_mm[0] - a.center_mm[0], b.center_mm[1] - a.center_mm[1]))
-            out.append((side, a.index, b.index, d))
-    return out
-
-
 def leads_report(recipe: Recipe, m: Any) -> LeadsReport:
-    pitches = [p for _, _, _, p in neighbour_pitches(m.leads)]
+    """The report of a lead measurement; ``pitch_mm`` is along the row (for a
+    two-terminal part, the spacing of its terminals), as the judgement compares it."""
     return LeadsReport(
         count=len(m.leads),
         expected=recipe.inspection.leads.count,
         per_side=dict(m.per_side),
-        pitch_mm=Stats.of(pitches),
+        pitch_mm=Stats.of([pt.mm for pt in m.pitches]),
         width_mm=Stats.of([lead.width_mm for lead in m.leads]),
         length_mm=Stats.of([lead.length_mm for lead in m.leads]),
         leads=[
@@ -602,10 +576,6 @@ def leads_report(recipe: Recipe, m: Any) -> LeadsReport:
     )
 
 
-def _xy(p: Any) -> str:
-    return f"({p[0]:.2f}, {p[1]:.2f})"
-
-
 def _progress_line(k: int, n: int, chip: ChipReport) -> str:
     head = f"chip {k}/{n} {chip.family or '(no recipe)'}: {chip.verdict}"
     parts = []
@@ -614,7 +584,8 @@ def _progress_line(k: int, n: int, chip: ChipReport) -> str:
     if chip.leads is not None:
         parts.append(f"{chip.leads.count}/{chip.leads.expected} leads")
         if chip.leads.pitch_mm.mean is not None:
-            parts.append(f"pitch {chip.leads.pitch_mm.mean:.3f} mm")
+            what = "spacing" if "-u" in chip.leads.per_side else "pitch"
+            parts.append(f"{what} {chip.leads.pitch_mm.mean:.3f} mm")
     parts.append(f"{chip.acquisitions} frames")
     if chip.round_trips is not None:
         parts.append(f"{chip.round_trips} Modbus round trips")
@@ -628,7 +599,6 @@ __all__ = [
     "ChipArtifacts",
     "Match",
     "Procedure",
-    "judge",
     "lead_geometry",
     "match_recipe",
 ]

@@ -21,6 +21,7 @@ from flexinspect.errors import InputError
 
 SCHEMA = "flexinspect-report/1"
 Verdict = Literal["pass", "fail", "error"]
+Severity = Literal["failure", "error", "note"]
 
 
 class _Model(BaseModel):
@@ -117,6 +118,12 @@ class BodyReport(_Model):
     length_mm: float | None = None
     width_mm: float | None = None
     angle_deg: float
+    length_source: Literal["lit", "silhouette"] | None = Field(
+        None, description="The image the length was measured on (None: not measured)."
+    )
+    width_source: Literal["lit", "silhouette"] | None = Field(
+        None, description="The image the width was measured on (None: not measured)."
+    )
 
 
 #: The vocabulary of a finding's ``check``: what was compared with the recipe.
@@ -152,8 +159,10 @@ class Finding(_Model):
     carries."""
 
     check: Check = Field(description="What was checked (a fixed vocabulary).")
-    severity: Literal["failure", "note"] = Field(
-        description="A failure decides the verdict; a note is reported only."
+    severity: Severity = Field(
+        description="failure: the part is out of its recipe (verdict fail); error: the chip "
+        "could not be judged (verdict error: not in focus, unmeasured, no recipe); note: "
+        "reported only."
     )
     lead: LeadRef | None = Field(None, description="The lead, where there is one.")
     measured: float | None = None

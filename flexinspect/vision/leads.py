@@ -222,6 +222,18 @@ class Lead:
 
 
 @dataclass(frozen=True)
+class Pitch:
+    """The distance along the row between the centres of two neighbouring leads ``a``
+    and ``b`` (nominal neighbours, both found) on ``side``; for a two-terminal part the
+    distance between the two terminals' centres (``side`` empty, ``a`` = 1, ``b`` = 2)."""
+
+    side: str
+    a: int
+    b: int
+    mm: float
+
+
+@dataclass(frozen=True)
 class LeadMeasurement:
     """What :func:`measure_leads` found.
 
@@ -245,6 +257,7 @@ class LeadMeasurement:
     body_length_mm: float | None
     body_width_mm: float | None
     notes: list[str] = field(default_factory=list)
+    pitches: list[Pitch] = field(default_factory=list)
 
     @property
     def count(self) -> int:
@@ -1151,16 +1164,18 @@ def _report(
     missing = [(side, idx) for side, idx, _ in nominal if idx not in by_index]
     leads = [by_index[idx] for _, idx, _ in nominal if idx in by_index]
     per_side = {side: sum(1 for ld in leads if ld.side == side) for side in geometry.sides}
-    pitch: list[float] = []
+    pitches: list[Pitch] = []
     if geometry.layout == "dual":
         for side in geometry.sides:
             row = [idx for sd, idx, _ in nominal if sd == side]
             for i0, i1 in itertools.pairwise(row):
                 if i0 in by_index and i1 in by_index:
                     d = by_index[i1].center_mm[0] - by_index[i0].center_mm[0]
-                    pitch.append(abs(d))
+                    pitches.append(Pitch(side, i0, i1, abs(d)))
     elif 1 in by_index and 2 in by_index:
-        pitch.append(by_index[2].center_mm[0] - by_index[1].center_mm[0])
+        d = by_index[2].center_mm[0] - by_index[1].center_mm[0]
+        pitches.append(Pitch("", 1, 2, d))
+    pitch = [pt.mm for pt in pitches]
     body_length, body_width = _body(img, pose, cands, geometry, p, contrast_floor, notes)
     return LeadMeasurement(
         angle_deg=math.degrees(pose.theta),
@@ -1175,6 +1190,7 @@ def _report(
         body_length_mm=body_length,
         body_width_mm=body_width,
         notes=notes,
+        pitches=pitches,
     )
 
 
@@ -1264,3 +1280,168 @@ def _body_extent(
     if abs(extent - 2 * half_nominal) > 0.15 * 2 * half_nominal:
         return None
     return extent
+
+
+# -- the body from the backlight silhouette ---------------------------------------------
+
+
+def _level_crossing(s: np.ndarray, q: np.ndarray, level: float, k0: int, k1: int) -> float:
+    """Where ``q`` crosses ``level`` between samples ``k0`` and ``k1``, interpolated."""
+    q0, q1 = float(q[k0]), float(q[k1])
+    f = (level - q0) / (q1 - q0) if q1 != q0 else 0.5
+    return float(s[k0] + f * (s[k1] - s[k0]))
+
+
+def _silhouette_extent(
+    img: np.ndarray,
+    pose: _Pose,
+    side: str,
+    reach: float,
+    offsets: list[float],
+    half_strip: float,
+    polarity: str,
+    min_contrast: float,
+) -> float | None:
+    """The extent (px) of the silhouette along ``side``'s axis through the centre line
+    shifted by each of ``offsets`` (px, across): edges where the profile crosses the
+    level halfway between the part and the stage, found outward from the centre; the
+    largest over the offsets (a chamfer only shortens). None where nothing stands out."""
+    s = np.arange(-reach, reach + _STEP / 2, _STEP)
+    t = np.linspace(-half_strip, half_strip, max(int(2 * half_strip) + 1, 3))
+    found: list[float] = []
+    mid = len(s) // 2
+    for a0 in offsets:
+        ss, tt = np.meshgrid(s, t)
+        q = _sample(img, pose, side, tt + a0, ss).mean(axis=0).astype(np.float64)
+        if polarity == "dark":
+            q = -q
+        inner = float(np.median(q[abs(s) <= max(2.0, 0.15 * reach)]))
+        outer = float(
+            min(np.median(q[: max(3, len(s) // 20)]), np.median(q[-max(3, len(s) // 20) :]))
+        )
+        if inner - outer < min_contrast:
+            continue
+        level = 0.5 * (inner + outer)
+        below = q < level
+        right = np.flatnonzero(below[mid:])
+        left = np.flatnonzero(below[: mid + 1][::-1])
+        if not len(right) or not len(left):
+            continue
+        j = mid + int(right[0])  # first sample below the level going right
+        i = mid - int(left[0])  # ... going left
+        if j <= 0 or i >= len(s) - 1:
+            continue
+        found.append(
+            _level_crossing(s, q, level, j - 1, j) - _level_crossing(s, q, level, i + 1, i)
+        )
+    return max(found) if found else None
+
+
+def silhouette_body(
+    image: np.ndarray,
+    geometry: LeadGeometry,
+    center_px: tuple[float, float],
+    angle_deg: float,
+    pixel_size_mm: float,
+    *,
+    polarity: str = "dark",
+    full_scale: float,
+    reach_mm: float | None = None,
+) -> tuple[float | None, float | None]:
+    """Body length and width (mm) measured on the backlight silhouette of a part.
+
+    Where the lit image cannot show the body (a black epoxy body on a dark stage), its
+    outline still shows against the backlight. The silhouette is the body wherever no
+    lead crosses it, so the sides are measured on profiles clear of the leads:
+
+    * dual (gull-wing) parts: the length along the rows through the centre line (the
+      leads lie beyond the body's sides), the width across at the middle of each gap
+      between neighbouring leads (median);
+    * two-terminal parts: the width across through the centre; the length along the
+      axis through the centre (terminations within the body, a chip), or on both
+      sides of the terminals when they protrude and are narrower than the body (a
+      capacitor's base; the longer of the two).
+
+    Each edge is where the profile (bicubic, averaged over a narrow strip) crosses the
+    level halfway between the part and the stage, found outward from the centre, so a
+    defocused (symmetrically blurred) outline measures the same.
+
+    Parameters
+    ----------
+    image : ndarray of shape (M, N)
+        The backlight frame (full frame).
+    geometry : LeadGeometry
+        The family's nominal geometry.
+    center_px, angle_deg : the part's pose: centre (x, y) in pixels and the angle of its
+        u axis (:attr:`LeadMeasurement.angle_deg`).
+    pixel_size_mm : float
+        Object-side size of one pixel.
+    polarity : {"dark", "bright"}
+        The silhouette is darker (backlight) or brighter than the stage.
+    full_scale : float
+        The camera's full scale; a side whose part and stage differ by less than 3 % of
+        it is not measured.
+    reach_mm : float, optional
+        How far from the centre the profiles reach (default 0.75 x the larger side of the
+        nominal envelope, at least the nominal body): a body far larger than its recipe
+        still measures.
+
+    Returns
+    -------
+    (length_mm, width_mm) : float or None each
+        None for a side whose edges do not stand out.
+    """
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"image: expected a 2-D grayscale array, got shape {img.shape}")
+    _check_pose_args(center_px, angle_deg, pixel_size_mm)
+    if polarity not in ("dark", "bright"):
+        raise ValueError(f"polarity: expected 'dark' or 'bright', got {polarity!r}")
+    p = float(pixel_size_mm)
+    env_u, env_v = geometry.envelope_mm
+    reach = (reach_mm if reach_mm is not None else 0.75 * max(env_u, env_v)) / p + _PAD
+    # Only the neighbourhood of the part: remap from a crop.
+    cx, cy = float(center_px[0]), float(center_px[1])
+    rows, cols = img.shape
+    r = math.ceil(reach) + 4
+    x0, y0 = max(int(cx) - r, 0), max(int(cy) - r, 0)
+    x1, y1 = min(int(cx) + r + 1, cols), min(int(cy) + r + 1, rows)
+    crop = np.ascontiguousarray(img[y0:y1, x0:x1], dtype=np.float32)
+    pose = _Pose(cx - x0, cy - y0, math.radians(float(angle_deg)))
+    floor = 0.03 * float(full_scale)
+    lw = geometry.lead_width_mm / p
+    if geometry.layout == "dual":
+        strip_u = max(1.0, min(0.25 * geometry.body_width_mm / p, 0.5 * (reach - _PAD)))
+        length = _silhouette_extent(crop, pose, "+u", reach, [0.0], strip_u, polarity, floor)
+        width: float | None = None
+        n, pitch = geometry.per_side, (geometry.pitch_mm or 0.0) / p
+        if n > 1 and pitch > lw:
+            gaps = [(k + 1 - n / 2) * pitch for k in range(n - 1)]
+            strip = max(0.5, 0.2 * (pitch - lw))
+            values = [
+                w
+                for g in gaps
+                if (w := _silhouette_extent(crop, pose, "+v", reach, [g], strip, polarity, floor))
+                is not None
+            ]
+            width = float(np.median(values)) if values else None
+    else:
+        bw = geometry.body_width_mm / p
+        width = _silhouette_extent(
+            crop, pose, "+v", reach, [0.0], max(1.0, 0.1 * bw), polarity, floor
+        )
+        protrudes = geometry.envelope_mm[0] > geometry.body_length_mm + 1e-6
+        if protrudes and lw < 0.8 * bw:
+            off = 0.5 * (0.5 * lw + 0.5 * bw)
+            strip = max(1.0, 0.25 * (0.5 * bw - 0.5 * lw))
+            length = _silhouette_extent(
+                crop, pose, "+u", reach, [-off, off], strip, polarity, floor
+            )
+        else:
+            length = _silhouette_extent(
+                crop, pose, "+u", reach, [0.0], max(1.0, 0.1 * bw), polarity, floor
+            )
+    return (
+        None if length is None else length * p,
+        None if width is None else width * p,
+    )
