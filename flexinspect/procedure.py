@@ -26,6 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from flexinspect.errors import InputError
 from flexinspect.judge import focus_finding, judge_leads, split, verdict_of
 from flexinspect.recipe import LoadedRecipe, Recipe
 from flexinspect.report import (
@@ -125,6 +126,31 @@ def lead_geometry(recipe: Recipe) -> vl.LeadGeometry:
     )
 
 
+#: The most light states one chip may try: every on/off state of six layers (3**6 - 1).
+#: The on/off set grows as 3**n - 1 (16 layers: 43 million grabs); a station with more
+#: layers needs a list of candidates.
+MAX_CANDIDATES = 3**6 - 1
+
+
+def n_candidates(recipe: Recipe, n_layers: int) -> int:
+    """How many light states the recipe's illumination step tries on a station of
+    ``n_layers`` LED layers, without listing them."""
+    cands = recipe.illumination.candidates
+    return len(cands) if isinstance(cands, list) else 3**n_layers - 1
+
+
+def check_candidates(item: LoadedRecipe, n_layers: int) -> None:
+    """Refuse, before anything moves, a recipe that would try more than
+    :data:`MAX_CANDIDATES` light states per chip."""
+    n = n_candidates(item.recipe, n_layers)
+    if n > MAX_CANDIDATES:
+        raise InputError(
+            f"{item.where('illumination', 'candidates')}: illumination.candidates: "
+            f"{{on_off: all}} on a station of {n_layers} LED layers is {n} light states per "
+            f"chip; at most {MAX_CANDIDATES}: expected a list of candidate light states"
+        )
+
+
 class Procedure:
     """Runs Fig. 10 on a station for a set of recipes."""
 
@@ -141,6 +167,8 @@ class Procedure:
         grabs its basis frames there)."""
         if not recipes:
             raise ValueError("recipes: at least one recipe is needed")
+        for item in recipes:
+            check_candidates(item, station.lights.n_layers)
         self.station = station
         self.recipes = recipes
         self.progress = progress or (lambda _line: None)
@@ -237,6 +265,7 @@ class Procedure:
             margin_px=round(margin / ps),
             open_px=seg.morphology.open_px,
             close_px=seg.morphology.close_px,
+            full_scale=self.station.saturation,
         )
         self.kernel_s["segment"] = time.perf_counter() - t
         report.segmentation = SegmentationReport(
@@ -333,7 +362,9 @@ class Procedure:
             length_source=sources[0],
             width_source=sources[1],
         )
-        if not focus.focused:
+        if focus.search == FIXED_FOCUS:
+            findings.insert(0, Finding(check="focus", severity="note", message=str(focus.reason)))
+        elif not focus.focused:
             findings.insert(0, focus_finding(focus.reason))
         self._conclude(chip, findings)
 
@@ -423,6 +454,8 @@ class Procedure:
         travel = cfg.travel_mm or stage.travel_mm
         lo, hi = stage.travel_mm
         travel = (max(travel[0], lo), min(travel[1], hi))
+        if hi - lo < 1e-9:
+            return _fixed_focus(stage.z_mm, cfg.measure)
         start = cfg.start_mm if cfg.start_mm is not None else stage.z_mm
         start = min(max(start, travel[0]), travel[1])
         camera = _CountingCamera(self)
@@ -469,14 +502,13 @@ class Procedure:
             mask = full[y : y + h, x : x + w]
             if not mask.any():
                 mask = None
+        # Only the window of each candidate is kept (a window is about 1 % of a frame).
         scored: list[tuple[float, LightState, np.ndarray, CandidateReport]] = []
         for state in cfg.states(self.station.lights.n_layers):
             self._apply(state)
-            image = self._grab()
+            crop = np.array(crop_window(self._grab(), window))
             t = time.perf_counter()
-            q = binarization_quality(
-                crop_window(image, window), mask, w=cfg.w, full_scale=self.station.saturation
-            )
+            q = binarization_quality(crop, mask, w=cfg.w, full_scale=self.station.saturation)
             self.kernel_s["illumination"] = (
                 self.kernel_s.get("illumination", 0.0) + time.perf_counter() - t
             )
@@ -489,27 +521,58 @@ class Procedure:
                 sigma_b=q.sigma_b,
                 threshold=q.threshold,
             )
-            scored.append((q.q, state, image, report))
+            scored.append((q.q, state, crop, report))
         order = sorted(range(len(scored)), key=lambda i: -scored[i][0])
         chosen = order[0]
         measurement: vl.LeadMeasurement | None = None
         if cfg.verify:
             best_count = -1
             for i in order:
-                m = self._measure(scored[i][2], blob, geometry)
+                m = self._measure(self._frame(scored[i][2], window), blob, geometry)
                 scored[i][3].leads_found = m.count
                 if m.count > best_count:
                     chosen, measurement, best_count = i, m, m.count
                 if m.count >= geometry.n_leads:
                     break
-        q_best, state, image, _ = scored[chosen]
+        q_best, state, crop, _ = scored[chosen]
         illum = IlluminationReport(
             chosen=state.to_dict(),
             quality=q_best,
             region="leads" if mask is not None else "window",
             candidates=[c for _, _, _, c in scored],
         )
-        return image, illum, measurement
+        return self._frame(crop, window), illum, measurement
+
+    def _frame(self, crop: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+        """A full frame holding ``crop`` at ``window`` (zero elsewhere): what the lead
+        measurement and the pictures read of a candidate, which only keeps its window."""
+        assert self._shape is not None
+        frame = np.zeros(self._shape, dtype=crop.dtype)
+        x, y, w, h = window
+        frame[y : y + h, x : x + w] = crop
+        return frame
+
+
+#: The ``search`` of a window that was not focused because the stage has one z.
+FIXED_FOCUS = "none"
+
+
+def _fixed_focus(z_mm: float, measure: str) -> af.FocusResult:
+    """The focus of a stage that cannot move (a stack recorded at one z): not searched;
+    the chip is inspected where the stage is, with a note."""
+    return af.FocusResult(
+        z_mm=z_mm,
+        measure=measure,
+        search=FIXED_FOCUS,
+        acquisitions=0,
+        curve=[],
+        travel_mm=0.0,
+        reversals=0,
+        confidence=0.0,
+        focused=False,
+        reason=f"focus not searched: the stage has one z ({z_mm:.4f} mm); inspected there",
+        peak_value=float("nan"),
+    )
 
 
 class _CountingCamera:

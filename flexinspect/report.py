@@ -71,6 +71,17 @@ class FocusReport(_Model):
     confidence: float
     focused: bool
     reason: str | None = None
+    noise_sigma: float | None = Field(
+        None, description="Sensor noise of the frames in the window (grey levels)."
+    )
+    snr: float | None = Field(
+        None,
+        description="Rise of the focus curve over the focus measure of the frames' own "
+        "noise; a focused window needs at least the search's min_snr.",
+    )
+    bracketed: bool | None = Field(
+        None, description="The peak had visited neighbours within one fine step on both sides."
+    )
 
 
 class CandidateReport(_Model):

@@ -102,7 +102,7 @@ class SensorModel(_Strict):
     shot_noise: NonNegative = Field(
         0.05, description="shot-noise variance per DN of signal (1 / electrons per DN)"
     )
-    bit_depth: Literal[8, 12, 16] = 8
+    bit_depth: Literal[8, 10, 12, 14, 16] = 8
     seed: int = Field(0, description="seed of the noise generator")
 
     @property

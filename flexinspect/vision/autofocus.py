@@ -39,11 +39,14 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from skimage.restoration import estimate_sigma
 
 from flexinspect.vision.focus import DEFAULT_MEASURE, Window, crop_window, get_measure
 
 __all__ = [
+    "DEFAULT_MIN_SNR",
     "DEFAULT_SEARCH",
+    "REASON_BRACKET",
     "REASON_BUDGET",
     "REASON_FLAT",
     "REASON_LIMIT",
@@ -55,7 +58,10 @@ __all__ = [
     "ZStage",
     "autofocus",
     "bracket",
+    "fine_bracketed",
     "focus_confidence",
+    "focus_significance",
+    "frame_noise",
     "hill_climb",
     "parabolic_peak",
     "scan",
@@ -77,6 +83,13 @@ REASON_BUDGET = "acquisition budget exhausted"
 REASON_LIMIT = "peak at travel limit"
 REASON_FLAT = "flat focus curve"
 REASON_WEAK = "peak not significant"
+REASON_BRACKET = "peak not bracketed at the fine step"
+
+#: The default of ``min_snr``: the least rise of a focus curve, in units of the focus
+#: measure of the frames' own noise, for a peak to count (see focus_significance).
+DEFAULT_MIN_SNR = 3.0
+#: The noise of rounding to whole grey levels: the least noise a frame can have.
+QUANTISATION_SIGMA = 1.0 / math.sqrt(12.0)
 
 
 class ZStage(Protocol):
@@ -135,6 +148,18 @@ class FocusResult:
         The largest measured value (NaN when nothing was measured).
     params : dict
         The resolved arguments of the search (JSON-ready), like bluesky's plan metadata.
+    noise_sigma : float or None
+        The sensor noise of the frames in the window (grey levels, the least of the
+        visited frames' estimates, at least the quantisation noise), see
+        :func:`focus_significance`.
+    noise_floor : float or None
+        The focus measure of noise alone of that sigma on a window of that size.
+    snr : float or None
+        The rise of the curve (largest minus smallest visited value) over the noise
+        floor. Below ``min_snr`` the result is not focused.
+    bracketed : bool
+        The best visited point has visited neighbours within one fine step on both
+        sides (the peak was bracketed at the fine step); otherwise not focused.
     """
 
     z_mm: float
@@ -149,6 +174,10 @@ class FocusResult:
     reason: str | None
     peak_value: float
     params: dict[str, Any] = field(default_factory=dict)
+    noise_sigma: float | None = None
+    noise_floor: float | None = None
+    snr: float | None = None
+    bracketed: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready data (``curve`` as ``[[z_mm, value], ...]``)."""
@@ -165,6 +194,10 @@ class FocusResult:
             "reason": self.reason,
             "peak_value": None if math.isnan(self.peak_value) else float(self.peak_value),
             "params": _json_ready(self.params),
+            "noise_sigma": self.noise_sigma,
+            "noise_floor": self.noise_floor,
+            "snr": self.snr,
+            "bracketed": self.bracketed,
         }
 
 
@@ -297,6 +330,78 @@ def focus_confidence(curve: list[tuple[float, float]]) -> float:
     return float(prominence * unimodality)
 
 
+def frame_noise(image: np.ndarray, *, max_pixels: int = 1 << 18) -> float:
+    """The standard deviation of the sensor noise of one frame (grey levels).
+
+    The robust wavelet estimate of Donoho and Johnstone (the median absolute value of
+    the finest diagonal wavelet coefficients / 0.6745), as
+    :func:`skimage.restoration.estimate_sigma` computes it: edges and texture hardly
+    raise it. Large frames are estimated on their central ``max_pixels``.
+    """
+    arr = np.asarray(image, dtype=np.float32)
+    rows, cols = arr.shape
+    if rows * cols > max_pixels:
+        side = int(math.sqrt(max_pixels))
+        r0, c0 = max((rows - side) // 2, 0), max((cols - side) // 2, 0)
+        arr = arr[r0 : r0 + side, c0 : c0 + side]
+    if min(arr.shape) < 4:
+        return QUANTISATION_SIGMA
+    return float(estimate_sigma(arr))
+
+
+@dataclass(frozen=True)
+class Significance:
+    """How far a focus curve rises above what the frames' own noise makes of it."""
+
+    sigma: float | None
+    floor: float | None
+    snr: float | None
+
+
+def focus_significance(probe: FocusProbe, *, seed: int = 0) -> Significance:
+    """The rise of the visited curve over the focus measure of noise alone.
+
+    ``sigma`` is the least noise estimate of the visited frames (:func:`frame_noise`;
+    the most defocused frame has the least texture left to bias it), and never below
+    the quantisation noise ``1/sqrt(12)``. ``floor`` is the focus measure of a frame of
+    pure Gaussian noise of that sigma around the frames' mean, of the window's size
+    (seeded: the same every time). ``snr = (max F - min F) / floor``: a window of pure
+    noise, a dim light or a textureless surface rises a fraction of its floor, however
+    "unimodal" its curve looks; a surface with texture in focus rises hundreds to
+    millions of times its floor. None when fewer than two frames were measured, or the
+    measure is a callable of the caller's (its response to noise is not known).
+    """
+    values = [v for _, v in probe.curve]
+    if (
+        len(values) < 2
+        or probe.noise_sigma is None
+        or probe.noise_shape is None
+        or not probe.named_measure
+    ):
+        return Significance(probe.noise_sigma, None, None)
+    sigma = max(probe.noise_sigma, QUANTISATION_SIGMA)
+    rng = np.random.default_rng(seed)
+    noise = (probe.noise_mean + sigma * rng.standard_normal(probe.noise_shape)).astype(np.float32)
+    floor = float(probe._measure(noise))
+    rise = max(values) - min(values)
+    if not math.isfinite(floor) or floor <= 0:
+        return Significance(sigma, floor, None)
+    return Significance(sigma, floor, rise / floor)
+
+
+def fine_bracketed(curve: list[tuple[float, float]], fine_mm: float) -> bool:
+    """Whether the best visited point has visited neighbours no farther than one fine
+    step (and a little for the stage's rounding) on both sides: the peak was bracketed
+    at the fine step, so the estimate between them is within a fine step."""
+    if len(curve) < 3:
+        return False
+    best_z = max(curve, key=lambda p: p[1])[0]
+    reach = 1.05 * fine_mm + 1e-6
+    left = any(0 < best_z - z <= reach for z, _ in curve)
+    right = any(0 < z - best_z <= reach for z, _ in curve)
+    return left and right
+
+
 # ------------------------------------------------------------------------- the probe
 
 
@@ -363,6 +468,9 @@ class FocusProbe:
         self.image_at = image_at
         self.travel = (float(travel_mm[0]), float(travel_mm[1]))
         self.measure_name, self._measure = _resolve_measure(measure)
+        #: A measure of the library (by name): its noise floor is known (a callable of
+        #: the caller's may not even look at the image).
+        self.named_measure = isinstance(measure, str)
         self.window = window
         self.max_acquisitions = int(max_acquisitions)
         self.curve: list[tuple[float, float]] = []
@@ -372,6 +480,11 @@ class FocusProbe:
         self.reversals = 0
         self.last_direction = 0
         self._cache: dict[float, tuple[float, float]] = {}
+        #: The least noise estimate of the frames measured (grey levels), the mean grey
+        #: level and the shape of the window it came from (see focus_significance).
+        self.noise_sigma: float | None = None
+        self.noise_mean = 0.0
+        self.noise_shape: tuple[int, int] | None = None
         #: Where the stage is (None until known: a z -> image source before its first z).
         self.position: float | None = _stage_z(stage)
 
@@ -427,6 +540,11 @@ class FocusProbe:
         value = float(self._measure(arr))
         if not math.isfinite(value):
             raise ValueError(f"measure {self.measure_name!r} returned {value!r}")
+        sigma = frame_noise(arr)
+        if self.noise_sigma is None or sigma < self.noise_sigma:
+            self.noise_sigma = sigma
+            self.noise_mean = float(arr.mean())
+            self.noise_shape = (int(arr.shape[0]), int(arr.shape[1]))
         return value
 
     def approach(self, z_mm: float, direction: int, backlash_mm: float) -> float:
@@ -477,6 +595,7 @@ class _Config:
     approach: int
     backlash: float
     min_confidence: float
+    min_snr: float
 
     def clip(self, z: float) -> float:
         return min(max(z, self.lo), self.hi)
@@ -529,6 +648,7 @@ def _configure(
     measure: str | MeasureFn,
     window: Window | None,
     min_confidence: float,
+    min_snr: float,
 ) -> tuple[FocusProbe, _Config, dict[str, Any]]:
     stage, cam, image_at = _split_source(source, camera)
     coarse = _number("coarse_step_mm", coarse_step_mm)
@@ -574,6 +694,9 @@ def _configure(
     min_conf = _number("min_confidence", min_confidence)
     if not 0.0 <= min_conf <= 1.0:
         raise ValueError(f"min_confidence: must be in [0, 1] (got {min_confidence!r})")
+    snr = _number("min_snr", min_snr)
+    if snr < 0:
+        raise ValueError(f"min_snr: must be >= 0 (got {min_snr!r})")
     if window is not None:
         try:
             x, y, w, h = (int(v) for v in window)
@@ -591,7 +714,7 @@ def _configure(
         window=window,
         max_acquisitions=int(max_acquisitions),
     )
-    cfg = _Config(start, coarse, fine, lo, hi, int(approach), backlash, min_conf)
+    cfg = _Config(start, coarse, fine, lo, hi, int(approach), backlash, min_conf, snr)
     params: dict[str, Any] = {
         "search": search,
         "start_mm": start,
@@ -604,6 +727,7 @@ def _configure(
         "measure": probe.measure_name,
         "window": None if window is None else list(window),
         "min_confidence": min_conf,
+        "min_snr": snr,
         "source": "stage+camera" if image_at is None else "function",
     }
     return probe, cfg, params
@@ -635,6 +759,20 @@ def _run(
         reason = (
             f"{REASON_WEAK}: confidence {confidence:.3f} < min_confidence {cfg.min_confidence:g}"
         )
+    sig = focus_significance(probe)
+    if reason is None and sig.snr is not None and sig.snr < cfg.min_snr:
+        reason = (
+            f"{REASON_WEAK}: the curve rises {sig.snr:.2f} x the noise floor of its frames "
+            f"(noise sigma {sig.sigma:.3g}), needs {cfg.min_snr:g}"
+        )
+    bracketed = fine_bracketed(probe.curve, cfg.fine)
+    if reason is None and 4 * cfg.fine > cfg.hi - cfg.lo:
+        reason = (
+            f"{REASON_BRACKET}: the fine step {cfg.fine:g} mm is not below a quarter of the "
+            f"travel ({cfg.hi - cfg.lo:g} mm)"
+        )
+    if reason is None and not bracketed:
+        reason = f"{REASON_BRACKET} ({cfg.fine:g} mm)"
     return FocusResult(
         z_mm=z_final,
         measure=probe.measure_name,
@@ -648,6 +786,10 @@ def _run(
         reason=reason,
         peak_value=max(values) if values else math.nan,
         params=params,
+        noise_sigma=sig.sigma,
+        noise_floor=sig.floor,
+        snr=sig.snr,
+        bracketed=bracketed,
     )
 
 
@@ -937,6 +1079,9 @@ _DOC_PARAMS = """
         Only this window of each image is measured.
     min_confidence : float
         Below this :func:`focus_confidence` the result is not focused.
+    min_snr : float
+        Below this rise over the noise floor (:func:`focus_significance`) the result is
+        not focused; 0 turns the test off.
 
     Returns
     -------
@@ -975,6 +1120,7 @@ def hill_climb(
     measure: str | MeasureFn = DEFAULT_MEASURE,
     window: Window | None = None,
     min_confidence: float = 0.1,
+    min_snr: float = DEFAULT_MIN_SNR,
 ) -> FocusResult:
     kwargs = dict(locals())
     del kwargs["source"], kwargs["camera"]
@@ -996,6 +1142,7 @@ def bracket(
     measure: str | MeasureFn = DEFAULT_MEASURE,
     window: Window | None = None,
     min_confidence: float = 0.1,
+    min_snr: float = DEFAULT_MIN_SNR,
 ) -> FocusResult:
     kwargs = dict(locals())
     del kwargs["source"], kwargs["camera"]
@@ -1017,6 +1164,7 @@ def scan(
     measure: str | MeasureFn = DEFAULT_MEASURE,
     window: Window | None = None,
     min_confidence: float = 0.1,
+    min_snr: float = DEFAULT_MIN_SNR,
 ) -> FocusResult:
     kwargs = dict(locals())
     del kwargs["source"], kwargs["camera"]

@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from skimage.filters import threshold_isodata
 
+from flexinspect.vision.scale import full_scale_of
+
 #: The paper's scale factor w.
 DEFAULT_W = 100.0
 #: Smallest standard deviation used in the denominator (8-bit DN). A class of perfectly
@@ -79,17 +81,7 @@ def binarization_quality(
     img = np.asarray(image)
     if img.ndim != 2:
         raise ValueError(f"image: expected a 2-D grayscale array, got shape {img.shape}")
-    if full_scale is None:
-        if img.dtype == np.uint8:
-            full_scale = 255.0
-        elif img.dtype == np.uint16:
-            full_scale = 65535.0
-        elif img.size and float(img.max()) <= 1.0:
-            full_scale = 1.0
-        else:
-            full_scale = 255.0
-    if full_scale <= 0:
-        raise ValueError(f"full_scale: must be > 0 (got {full_scale})")
+    full_scale = full_scale_of(img, full_scale)
     values = img[mask] if mask is not None else img.ravel()
     if mask is not None and mask.shape != img.shape:
         raise ValueError(f"mask: shape {mask.shape} differs from image shape {img.shape}")

@@ -64,6 +64,8 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from flexinspect.vision.scale import full_scale_of
+
 Layout = Literal["dual", "two-terminal"]
 Axis = Literal["long", "u"]
 Window = tuple[int, int, int, int]
@@ -731,16 +733,6 @@ def _noise_sigma(img: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2))
 
 
-def _full_scale(image: np.ndarray, full_scale: float | None) -> float:
-    if full_scale is not None:
-        return float(full_scale)
-    if image.dtype == np.uint8:
-        return 255.0
-    if image.dtype == np.uint16:
-        return float(max(int(image.max()), 1))
-    return float(max(float(np.max(image)), 1e-12))
-
-
 # -- the measurement --------------------------------------------------------------------
 
 
@@ -948,7 +940,8 @@ def measure_leads(
         a side to hold leads (default: the larger of 8 noise sigmas and 3 % of
         ``full_scale``).
     full_scale : float, optional
-        The image's full scale (default 255 for uint8, else the image's maximum).
+        The camera's full scale (the station's saturation; default
+        :func:`flexinspect.vision.scale.full_scale_of`).
     max_iterations : int
         Most rounds of detection, measurement and pose refit.
 
@@ -1004,7 +997,7 @@ def measure_leads(
             raise ValueError(f"window: {window!r} does not lie within the image ({cols} x {rows})")
     img = np.ascontiguousarray(img_full[y0 : y0 + h, x0 : x0 + w], dtype=np.float32)
     p = float(pixel_size_mm)
-    scale = _full_scale(img_full, full_scale)
+    scale = full_scale_of(img_full, full_scale)
     sigma = _noise_sigma(img)
     contrast_floor = (
         float(min_contrast) if min_contrast is not None else max(8.0 * sigma, 0.03 * scale)

@@ -17,6 +17,8 @@ import numpy as np
 from skimage.filters import threshold_isodata, threshold_otsu
 from skimage.measure import find_contours
 
+from flexinspect.vision.scale import full_scale_of
+
 Window = tuple[int, int, int, int]
 ThresholdMethod = Literal["isodata", "otsu"]
 Polarity = Literal["dark", "bright"]
@@ -106,8 +108,8 @@ def segment(
         ``full_scale``; otherwise the image holds no object (an empty stage, whose noise
         any threshold would otherwise split).
     full_scale : float, optional
-        The image's largest value (default 255 for uint8, 65535 for uint16, else the
-        image's maximum).
+        The camera's full scale (the station's saturation; default
+        :func:`flexinspect.vision.scale.full_scale_of`).
 
     Returns
     -------
@@ -122,10 +124,7 @@ def segment(
         raise ValueError("margin_px, open_px and close_px must be >= 0")
     level = threshold_level(img, method)
     mask = img <= level if polarity == "dark" else img > level
-    if full_scale is None:
-        full_scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(
-            img.dtype, float(img.max()) if img.size else 1.0
-        )
+    full_scale = full_scale_of(img, full_scale)
     if (
         mask.all()
         or not mask.any()
