@@ -383,6 +383,10 @@ class Procedure:
         (along a gull-wing part's rows the silhouette is the body); which image each
         side came from."""
         length, width = m.body_length_mm, m.body_width_mm
+        if geometry.layout == "dual":
+            # The lit image shows where a gull-wing lead turns bright, not the body's
+            # side; the silhouette between the leads is the body itself.
+            width = None
         sources: list[str | None] = [
             "lit" if length is not None else None,
             "lit" if width is not None else None,
@@ -403,6 +407,8 @@ class Procedure:
                 length, sources[0] = sil[0], "silhouette"
             if width is None and sil[1] is not None:
                 width, sources[1] = sil[1], "silhouette"
+            if width is None and m.body_width_mm is not None:
+                width, sources[1] = m.body_width_mm, "lit"
             m = dataclasses.replace(m, body_length_mm=length, body_width_mm=width)
         return m, (sources[0], sources[1])
 

@@ -85,9 +85,10 @@ REASON_FLAT = "flat focus curve"
 REASON_WEAK = "peak not significant"
 REASON_BRACKET = "peak not bracketed at the fine step"
 
-#: The default of ``min_snr``: the least rise of a focus curve, in units of the focus
-#: measure of the frames' own noise, for a peak to count (see focus_significance).
-DEFAULT_MIN_SNR = 3.0
+#: The default of ``min_snr``: the least rise of a focus curve, in standard deviations
+#: of the focus measure of the frames' own noise, for a peak to count (pure noise rises
+#: about 4 over 40 frames; see focus_significance).
+DEFAULT_MIN_SNR = 12.0
 #: The noise of rounding to whole grey levels: the least noise a frame can have.
 QUANTISATION_SIGMA = 1.0 / math.sqrt(12.0)
 
@@ -155,8 +156,9 @@ class FocusResult:
     noise_floor : float or None
         The focus measure of noise alone of that sigma on a window of that size.
     snr : float or None
-        The rise of the curve (largest minus smallest visited value) over the noise
-        floor. Below ``min_snr`` the result is not focused.
+        The rise of the curve (largest minus smallest visited value) in standard
+        deviations of the measure on noise alone. Below ``min_snr`` the result is not
+        focused.
     bracketed : bool
         The best visited point has visited neighbours within one fine step on both
         sides (the peak was bracketed at the fine step); otherwise not focused.
@@ -355,38 +357,54 @@ class Significance:
 
     sigma: float | None
     floor: float | None
+    spread: float | None
     snr: float | None
 
 
+#: Noisy copies of the best frame measured for the spread of the peak value.
+_NOISE_FRAMES = 16
+
+
 def focus_significance(probe: FocusProbe, *, seed: int = 0) -> Significance:
-    """The rise of the visited curve over the focus measure of noise alone.
+    """The rise of the visited curve in units of the focus measure's own noise.
 
     ``sigma`` is the least noise estimate of the visited frames (:func:`frame_noise`;
     the most defocused frame has the least texture left to bias it), and never below
-    the quantisation noise ``1/sqrt(12)``. ``floor`` is the focus measure of a frame of
-    pure Gaussian noise of that sigma around the frames' mean, of the window's size
-    (seeded: the same every time). ``snr = (max F - min F) / floor``: a window of pure
-    noise, a dim light or a textureless surface rises a fraction of its floor, however
-    "unimodal" its curve looks; a surface with texture in focus rises hundreds to
-    millions of times its floor. None when fewer than two frames were measured, or the
-    measure is a callable of the caller's (its response to noise is not known).
+    the quantisation noise ``1/sqrt(12)``. ``floor`` is the measure of frames of pure
+    Gaussian noise of that sigma, of the window's size: what noise alone makes of the
+    measure. ``spread`` is how much the measure of the best frame moves when noise of
+    that sigma is added to it again (the standard deviation over 16 seeded draws): the
+    fluctuation of the peak value that the frames' noise causes, signal-times-noise
+    terms included. ``snr = (max F - min F) / spread``.
+
+    A window of pure noise rises by the range of its draws, a few spreads; a dim light
+    or a textureless surface by little more, however "unimodal" its curve looks; a
+    surface with texture in focus rises by thousands. None when fewer than two frames
+    were measured, or the measure is a callable of the caller's (its response to noise
+    is not known).
     """
     values = [v for _, v in probe.curve]
     if (
         len(values) < 2
         or probe.noise_sigma is None
         or probe.noise_shape is None
+        or probe.peak_frame is None
         or not probe.named_measure
     ):
-        return Significance(probe.noise_sigma, None, None)
+        return Significance(probe.noise_sigma, None, None, None)
     sigma = max(probe.noise_sigma, QUANTISATION_SIGMA)
     rng = np.random.default_rng(seed)
-    noise = (probe.noise_mean + sigma * rng.standard_normal(probe.noise_shape)).astype(np.float32)
-    floor = float(probe._measure(noise))
+    peak = probe.peak_frame
+    floor = float(probe._measure(probe.noise_mean + sigma * rng.standard_normal(peak.shape)))
+    draws = [
+        float(probe._measure(peak + sigma * rng.standard_normal(peak.shape).astype(np.float32)))
+        for _ in range(_NOISE_FRAMES)
+    ]
+    spread = float(np.std(draws, ddof=1))
     rise = max(values) - min(values)
-    if not math.isfinite(floor) or floor <= 0:
-        return Significance(sigma, floor, None)
-    return Significance(sigma, floor, rise / floor)
+    if not (math.isfinite(spread) and spread > 0):
+        return Significance(sigma, floor, spread, None)
+    return Significance(sigma, floor, spread, rise / spread)
 
 
 def fine_bracketed(curve: list[tuple[float, float]], fine_mm: float) -> bool:
@@ -485,6 +503,8 @@ class FocusProbe:
         self.noise_sigma: float | None = None
         self.noise_mean = 0.0
         self.noise_shape: tuple[int, int] | None = None
+        #: The window of the frame with the largest value so far.
+        self.peak_frame: np.ndarray | None = None
         #: Where the stage is (None until known: a z -> image source before its first z).
         self.position: float | None = _stage_z(stage)
 
@@ -540,6 +560,8 @@ class FocusProbe:
         value = float(self._measure(arr))
         if not math.isfinite(value):
             raise ValueError(f"measure {self.measure_name!r} returned {value!r}")
+        if not self.curve or value > max(v for _, v in self.curve):
+            self.peak_frame = np.array(arr, dtype=np.float32)
         sigma = frame_noise(arr)
         if self.noise_sigma is None or sigma < self.noise_sigma:
             self.noise_sigma = sigma
@@ -759,18 +781,18 @@ def _run(
         reason = (
             f"{REASON_WEAK}: confidence {confidence:.3f} < min_confidence {cfg.min_confidence:g}"
         )
-    sig = focus_significance(probe)
-    if reason is None and sig.snr is not None and sig.snr < cfg.min_snr:
-        reason = (
-            f"{REASON_WEAK}: the curve rises {sig.snr:.2f} x the noise floor of its frames "
-            f"(noise sigma {sig.sigma:.3g}), needs {cfg.min_snr:g}"
-        )
-    bracketed = fine_bracketed(probe.curve, cfg.fine)
-    if reason is None and 4 * cfg.fine > cfg.hi - cfg.lo:
+    if 4 * cfg.fine > cfg.hi - cfg.lo:
         reason = (
             f"{REASON_BRACKET}: the fine step {cfg.fine:g} mm is not below a quarter of the "
             f"travel ({cfg.hi - cfg.lo:g} mm)"
         )
+    sig = focus_significance(probe)
+    if reason is None and sig.snr is not None and sig.snr < cfg.min_snr:
+        reason = (
+            f"{REASON_WEAK}: the curve rises {sig.snr:.1f} x the spread of the measure on "
+            f"its frames' noise (sigma {sig.sigma:.3g} grey levels), needs {cfg.min_snr:g}"
+        )
+    bracketed = fine_bracketed(probe.curve, cfg.fine)
     if reason is None and not bracketed:
         reason = f"{REASON_BRACKET} ({cfg.fine:g} mm)"
     return FocusResult(
