@@ -15,16 +15,20 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from flexinspect import __version__
 from flexinspect.errors import FlexinspectError, InputError
-from flexinspect.procedure import ChipArtifacts, Procedure, Progress
+from flexinspect.procedure import Procedure, Progress
 from flexinspect.recipe import LoadedRecipe, load_recipes
 from flexinspect.record import start_recording
 from flexinspect.report import RecipeRef, Report, Source, Tool, write_report
 from flexinspect.stack import StackWriter
 from flexinspect.station.base import Station
 from flexinspect.station.lightstate import LightState
+
+if TYPE_CHECKING:
+    from flexinspect.overlay import ChipImageWriter
 
 EXIT_OK, EXIT_FAIL = 0, 1
 
@@ -103,11 +107,11 @@ def run_job(
             raise
         if basis:
             on_focused = recorder.record_basis
-    sink: Callable[[ChipArtifacts], None] | None = None
+    sink: ChipImageWriter | None = None
     if images is not None:
         from flexinspect.overlay import ChipImageWriter
 
-        sink = ChipImageWriter(Path(images), pixel_size_mm=station.pixel_size_mm)
+        sink = ChipImageWriter(Path(images), pixel_size_mm=station.pixel_size_mm, recipes=recipes)
     try:
         from flexinspect.recipe import check_layers
 
@@ -117,6 +121,8 @@ def run_job(
             station, recipes, progress=progress, chip_sink=sink, on_focused=on_focused
         )
         procedure.run(report)
+        if sink is not None:
+            sink.write_field(procedure.segmentation_image, report)
     except KeyboardInterrupt:
         report.interrupted = True
         report.error = "interrupted by the operator (Ctrl-C)"

@@ -1,12 +1,24 @@
-"""Pictures for people: per chip the focused window, an overlay and the focus curve.
+"""Pictures for people: per chip the focused window, an overlay and the focus curve, and
+for the run the whole field with every chip numbered and coloured by verdict.
 
-The overlay shows the window of the best light state with the part's outline, each lead
-boxed and numbered, the measured pitch and the verdict, framed green (pass) or red (fail
-or error).
+The overlay (``chip-N-overlay.png``) shows the window under the chosen light state: each
+measured lead boxed green when nothing is wrong with it, red when a failure names it,
+yellow when only a note does; each lead the measurement missed as a red dashed box at
+its nominal place; every lead named by side and pin on a dark label beside its tip. The
+frame is coloured by verdict, and a panel below lists the verdict, the lead count, the
+pitch, the width, the focused z and the failures.
+
+The field (``field.png``) is the segmentation (backlight) frame with the silhouette
+rectangle of every chip, its number (the report's ``id``) and its family, coloured by
+verdict: green pass, red fail, orange error, grey not inspected (no recipe fits, or the
+part touches the image border); blobs rejected by their area are thin grey boxes.
 """
 
 from __future__ import annotations
 
+import math
+import re
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,13 +26,28 @@ import cv2
 import numpy as np
 
 from flexinspect.errors import InputError
-from flexinspect.procedure import ChipArtifacts
+from flexinspect.procedure import ChipArtifacts, lead_geometry
+from flexinspect.recipe import LoadedRecipe
+from flexinspect.report import ChipReport, Report
 from flexinspect.stack import write_image
+from flexinspect.vision.leads import LeadGeometry, nominal_lead_boxes
 
-GREEN = (60, 200, 60)
-RED = (40, 40, 230)
-YELLOW = (40, 220, 240)
-CYAN = (230, 200, 40)
+BGR = tuple[int, int, int]
+GREEN: BGR = (60, 200, 60)
+RED: BGR = (40, 40, 230)
+ORANGE: BGR = (0, 140, 255)
+YELLOW: BGR = (40, 220, 240)
+GREY: BGR = (200, 200, 200)
+WHITE: BGR = (235, 235, 235)
+LABEL_BG: BGR = (20, 20, 20)
+
+#: Largest side of the picture part of an overlay (px): small enough for a README.
+OVERLAY_SIDE = 480
+#: Largest side of ``field.png`` (px).
+FIELD_SIDE = 960
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+_LEAD_NAME = re.compile(r"\bleads? ([+-][uv])(\d+)(?: and ([+-][uv])(\d+))?")
 
 
 def _to_bgr8(image: np.ndarray) -> np.ndarray:
@@ -32,36 +59,195 @@ def _to_bgr8(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(np.clip(img * scale, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
 
 
-def draw_overlay(image: np.ndarray, chip: Any, measurement: Any, *, scale: int = 2) -> np.ndarray:
+def verdict_colour(chip: ChipReport) -> BGR:
+    """Green pass, red fail, orange error, grey not inspected (no recipe, border)."""
+    if chip.family is None or chip.touches_border:
+        return GREY
+    return {"pass": GREEN, "fail": RED}.get(chip.verdict, ORANGE)
+
+
+def verdict_word(chip: ChipReport) -> str:
+    if chip.family is None or chip.touches_border:
+        return "not inspected"
+    return chip.verdict
+
+
+def lead_marks(chip: ChipReport) -> dict[tuple[str, int], str]:
+    """What the chip's findings say about each lead: ``"failure"`` or ``"note"``.
+
+    From ``chip.findings`` (each finding's ``lead``) when the chip has findings; a chip
+    without them (a report made before findings existed) is read from its missing leads
+    and from the lead names in its failure and note sentences. A lead with both a
+    failure and a note is a failure.
+    """
+    marks: dict[tuple[str, int], str] = {}
+
+    def mark(key: tuple[str, int], severity: str) -> None:
+        if marks.get(key) != "failure":
+            marks[key] = severity
+
+    if chip.findings:
+        for finding in chip.findings:
+            if finding.lead is not None:
+                mark((finding.lead.side, finding.lead.index), finding.severity)
+        return marks
+    for severity, sentences in (("note", chip.notes), ("failure", chip.failures)):
+        for sentence in sentences:
+            for match in _LEAD_NAME.finditer(sentence):
+                mark((match[1], int(match[2])), severity)
+                if match[3]:
+                    mark((match[3], int(match[4])), severity)
+    if chip.leads is not None:
+        for miss in chip.leads.missing:
+            key = (str(miss["side"]), int(miss["position"]))
+            marks.setdefault(key, "failure")
+    return marks
+
+
+def _label(
+    img: np.ndarray,
+    text: str,
+    at: tuple[float, float],
+    colour: BGR,
+    *,
+    scale: float = 0.4,
+    away: np.ndarray | None = None,
+) -> None:
+    """``text`` on a dark box centred on ``at``, or, with the unit vector ``away``, just
+    beyond ``at`` in that direction; kept inside the image. Readable on a bright lead
+    as on the dark stage."""
+    (tw, th), base = cv2.getTextSize(text, FONT, scale, 1)
+    pad = 2
+    cx, cy = at
+    if away is not None:  # the box's half extent along ``away``, plus a gap
+        reach = 0.5 * (abs(away[0]) * (tw + 2 * pad) + abs(away[1]) * (th + base + 2 * pad)) + 3
+        cx, cy = cx + away[0] * reach, cy + away[1] * reach
+    x0, y0 = cx - tw / 2 - pad, cy - (th + base) / 2 - pad
+    x0 = max(min(round(x0), img.shape[1] - tw - 2 * pad - 1), 0)
+    y0 = max(min(round(y0), img.shape[0] - th - base - 2 * pad - 1), 0)
+    x1, y1 = x0 + tw + 2 * pad, y0 + th + base + 2 * pad
+    patch = img[y0:y1, x0:x1]
+    patch[:] = (0.25 * patch + 0.75 * np.array(LABEL_BG)).astype(np.uint8)
+    cv2.putText(img, text, (x0 + pad, y0 + pad + th), FONT, scale, colour, 1, cv2.LINE_AA)
+
+
+def _dashed(img: np.ndarray, pts: np.ndarray, colour: BGR, *, dash: float = 5.0) -> None:
+    """A closed dashed polygon through ``pts`` (float (x, y), n x 2)."""
+    for a, b in zip(pts, np.roll(pts, -1, axis=0), strict=True):
+        length = float(np.hypot(*(b - a)))
+        n = max(int(length // dash), 1)
+        for k in range(0, n, 2):
+            p = a + (b - a) * (k / n)
+            q = a + (b - a) * (min(k + 1, n) / n)
+            cv2.line(img, tuple(np.round(p).astype(int)), tuple(np.round(q).astype(int)),
+                     colour, 1, cv2.LINE_AA)  # fmt: skip
+
+
+def _outward(side: str, angle_deg: float) -> np.ndarray:
+    """Unit vector (image x, y) pointing away from the part on ``side`` (part frame of
+    :mod:`flexinspect.vision.leads`: +u along ``angle_deg``, +v a quarter turn
+    counter-clockwise on the screen)."""
+    t = math.radians(angle_deg)
+    u, v = np.array([math.cos(t), math.sin(t)]), np.array([math.sin(t), -math.cos(t)])
+    return {"-v": -v, "+v": v, "-u": -u, "+u": u}[side]
+
+
+def _missing_boxes(
+    measurement: Any, geometry: LeadGeometry, missing: Iterable[tuple[str, int]]
+) -> list[tuple[str, int, np.ndarray]]:
+    """The nominal rectangle (corners, full-frame px) of each missing lead.
+
+    A two-terminal part without a pitch has two candidate places per terminal; the one
+    mirroring the terminal that was found is taken (else the one within the body)."""
+    boxes = nominal_lead_boxes(
+        geometry, measurement.center_px, measurement.angle_deg, measurement.pixel_size_mm
+    )
+    found = [abs(float(lead.center_mm[0])) for lead in measurement.leads]
+    c = np.asarray(measurement.center_px, dtype=float)
+    out = []
+    for side, index in missing:
+        cands = [b for b in boxes if b.side == side and b.index == index]
+        if not cands:
+            continue
+        best = cands[0]
+        if len(cands) > 1 and found:
+            ps = float(measurement.pixel_size_mm)
+            best = min(
+                cands,
+                key=lambda b: abs(float(np.hypot(*(np.asarray(b.center_px) - c))) * ps - found[0]),
+            )
+        out.append((side, index, np.asarray(best.corners_px, dtype=float)))
+    return out
+
+
+def draw_overlay(
+    image: np.ndarray,
+    chip: ChipReport,
+    measurement: Any,
+    *,
+    geometry: LeadGeometry | None = None,
+    max_side: int = OVERLAY_SIDE,
+) -> np.ndarray:
     """The chip's window from ``image`` (full frame) with its findings drawn on it.
 
-    Each lead is boxed (its measured centre, width and length, turned with the part) and
-    numbered by side and pin; missing leads are marked at their nominal place when the
-    measurement gives one. Below the picture a panel lists the verdict, the lead count,
-    the pitch, the focus and the failures; the frame is green for pass, red otherwise.
+    Each measured lead is boxed (its measured centre, width and length, turned with the
+    part), green when no finding names it, red when a failure does, yellow when only a
+    note does; with ``geometry``, each missing lead is a red dashed box at its nominal
+    place (from the measured pose). Every lead is named by side and pin on a dark label
+    beyond its tip. The window is scaled to ``max_side`` pixels on its longer side (at
+    most 4x); below it a panel lists the verdict, the lead count, the pitch, the width,
+    the focus and the failures. The frame is green for pass, red for fail, orange for
+    error.
     """
     x, y, w, h = chip.window_px
     bgr = _to_bgr8(image[y : y + h, x : x + w])
-    bgr = cv2.resize(bgr, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
-    colour = GREEN if chip.verdict == "pass" else RED
+    scale = min(4.0, max_side / max(w, h))
+    size = (max(round(w * scale), 1), max(round(h * scale), 1))
+    interpolation = cv2.INTER_NEAREST if scale >= 1 else cv2.INTER_AREA
+    bgr = cv2.resize(bgr, size, interpolation=interpolation)
+    colour = verdict_colour(chip)
+    marks = lead_marks(chip)
+    tint = {"failure": RED, "note": YELLOW}
 
-    def px(p: tuple[float, float]) -> tuple[float, float]:
-        return ((p[0] - x + 0.5) * scale, (p[1] - y + 0.5) * scale)
+    def px(p: Any) -> np.ndarray:
+        """Full-frame pixel coordinates (centres at integers) to the scaled window's."""
+        q = np.asarray(p, dtype=float)
+        return (q - np.array([x, y]) + 0.5) * scale
 
+    labels: list[tuple[str, np.ndarray, np.ndarray, BGR]] = []
     if measurement is not None:
-        angle = float(measurement.angle_deg)  # of the part's u axis, as minAreaRect gives
-        for lead in measurement.leads:
+        angle = float(measurement.angle_deg)  # the part's u axis
+        for lead in [*measurement.leads, *measurement.extra]:
             along_u = str(lead.side).endswith("u")
             length, width = float(lead.length_px) * scale, float(lead.width_px) * scale
-            size = (length, width) if along_u else (width, length)
-            box = cv2.boxPoints((px(lead.center_px), size, angle))
-            cv2.polylines(bgr, [np.round(box).astype(np.int32)], True, CYAN, 1, cv2.LINE_AA)
-            cx, cy = px(lead.center_px)
-            label = f"{lead.side}{lead.index}" if lead.index else f"{lead.side}?"
-            cv2.putText(bgr, label, (round(cx) + 4, round(cy) - 4), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.4, YELLOW, 1, cv2.LINE_AA)  # fmt: skip
+            box_size = (length, width) if along_u else (width, length)
+            centre = px(lead.center_px)
+            box = cv2.boxPoints(((float(centre[0]), float(centre[1])), box_size, angle))
+            if lead.index is None:
+                lead_colour, name = RED, f"{lead.side}?"  # an extra lead
+            else:
+                lead_colour = tint.get(marks.get((lead.side, lead.index), ""), GREEN)
+                name = f"{lead.side}{lead.index}"
+            cv2.polylines(bgr, [np.round(box).astype(np.int32)], True, lead_colour, 2, cv2.LINE_AA)
+            out = _outward(lead.side, angle)
+            labels.append((name, centre + out * 0.5 * length, out, lead_colour))
+        if geometry is not None:
+            missing = [(str(m[0]), int(m[1])) for m in measurement.missing]
+            for side, index, corners in _missing_boxes(measurement, geometry, missing):
+                pts = px(corners)
+                _dashed(bgr, pts, RED)
+                centre = pts.mean(axis=0)
+                reach = 0.5 * (geometry.lead_length_mm / measurement.pixel_size_mm) * scale
+                out = _outward(side, float(measurement.angle_deg))
+                labels.append((f"{side}{index}", centre + out * reach, out, RED))
+    for text, at, out, lead_colour in labels:
+        _label(bgr, text, (float(at[0]), float(at[1])), lead_colour, away=out)
     cv2.rectangle(bgr, (0, 0), (bgr.shape[1] - 1, bgr.shape[0] - 1), colour, 3)
-    lines = [f"#{chip.id} {chip.family or 'no recipe'}: {chip.verdict.upper()}"]
+    return _with_panel(bgr, _panel_lines(chip), colour)
+
+
+def _panel_lines(chip: ChipReport) -> list[str]:
+    lines = [f"#{chip.id} {chip.family or 'no recipe'}: {verdict_word(chip).upper()}"]
     facts = []
     if chip.leads is not None:
         facts.append(f"leads {chip.leads.count}/{chip.leads.expected}")
@@ -78,14 +264,96 @@ def draw_overlay(image: np.ndarray, chip: Any, measurement: Any, *, scale: int =
     lines += chip.failures[:6]
     if len(chip.failures) > 6:
         lines.append(f"(+{len(chip.failures) - 6} more in the report)")
-    panel = np.zeros((18 * len(lines) + 10, max(bgr.shape[1], 560), 3), np.uint8)
+    return lines
+
+
+def _wrap(text: str, width_px: int, scale: float) -> list[str]:
+    """``text`` cut at spaces into lines no wider than ``width_px`` in :data:`FONT`."""
+    out: list[str] = []
+    line = ""
+    for word in text.split(" "):
+        trial = f"{line} {word}" if line else word
+        if line and cv2.getTextSize(trial, FONT, scale, 1)[0][0] > width_px:
+            out.append(line)
+            line = "  " + word
+        else:
+            line = trial
+    out.append(line)
+    return out
+
+
+def _with_panel(
+    picture: np.ndarray, lines: Sequence[str], colour: BGR, *, min_width: int = 360
+) -> np.ndarray:
+    """``picture`` above a dark panel of text lines (the first in ``colour``)."""
+    scale, step = 0.42, 16
+    width = max(picture.shape[1], min_width)
+    rows: list[tuple[str, BGR]] = []
     for i, text in enumerate(lines):
-        cv2.putText(panel, text, (6, 18 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    colour if i == 0 else (230, 230, 230), 1, cv2.LINE_AA)  # fmt: skip
-    canvas = np.zeros((bgr.shape[0] + panel.shape[0], panel.shape[1], 3), np.uint8)
-    canvas[: bgr.shape[0], : bgr.shape[1]] = bgr
-    canvas[bgr.shape[0] :] = panel
+        rows += [(part, colour if i == 0 else WHITE) for part in _wrap(text, width - 12, scale)]
+    panel = np.zeros((step * len(rows) + 10, width, 3), np.uint8)
+    for i, (text, text_colour) in enumerate(rows):
+        cv2.putText(panel, text, (6, 16 + step * i), FONT, scale, text_colour, 1, cv2.LINE_AA)
+    canvas = np.zeros((picture.shape[0] + panel.shape[0], width, 3), np.uint8)
+    left = (width - picture.shape[1]) // 2
+    canvas[: picture.shape[0], left : left + picture.shape[1]] = picture
+    canvas[picture.shape[0] :] = panel
     return canvas
+
+
+def draw_field(
+    image: np.ndarray, report: Report, pixel_size_mm: float, *, max_side: int = FIELD_SIDE
+) -> np.ndarray:
+    """The whole field: ``image`` (the segmentation frame, full size) with every chip of
+    ``report`` outlined by its silhouette rectangle, numbered by its ``id`` and coloured
+    by :func:`verdict_colour`, blobs rejected by area in thin grey, and a legend with
+    the counts below."""
+    img = np.asarray(image)
+    rows, cols = img.shape[:2]
+    scale = min(4.0, max_side / max(rows, cols))
+    size = (max(round(cols * scale), 1), max(round(rows * scale), 1))
+    interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    # dimmed, so that the colours stand out on the glowing stage
+    bgr = (cv2.resize(_to_bgr8(img), size, interpolation=interpolation) * 0.5).astype(np.uint8)
+
+    def px(p: Any) -> np.ndarray:
+        return (np.asarray(p, dtype=float) + 0.5) * scale
+
+    if report.segmentation is not None:
+        for rejected in report.segmentation.rejected:
+            bx, by, bw, bh = rejected["bbox_px"]
+            p0 = np.round(px((bx - 0.5, by - 0.5))).astype(int)
+            p1 = np.round(px((bx + bw - 0.5, by + bh - 0.5))).astype(int)
+            cv2.rectangle(bgr, tuple(p0), tuple(p1), GREY, 1)
+    for chip in report.chips:
+        colour = verdict_colour(chip)
+        length, width = (v / pixel_size_mm * scale for v in chip.silhouette_mm)
+        centre = px(chip.centroid_px)
+        box = cv2.boxPoints(((float(centre[0]), float(centre[1])), (length, width), chip.angle_deg))
+        cv2.polylines(bgr, [np.round(box).astype(np.int32)], True, colour, 2, cv2.LINE_AA)
+        _label(bgr, str(chip.id), (float(centre[0]), float(centre[1]) - 8), colour, scale=0.6)
+        _label(bgr, chip.family or "no recipe", (float(centre[0]), float(centre[1]) + 12),
+               colour, scale=0.4)  # fmt: skip
+    return _with_legend(bgr, report)
+
+
+def _with_legend(picture: np.ndarray, report: Report) -> np.ndarray:
+    counts: dict[str, int] = {"pass": 0, "fail": 0, "error": 0, "not inspected": 0}
+    for chip in report.chips:
+        counts[verdict_word(chip)] += 1
+    entries = [(GREEN, "pass"), (RED, "fail"), (ORANGE, "error"), (GREY, "not inspected")]
+    legend = np.zeros((26, picture.shape[1], 3), np.uint8)
+    x = 8
+    for colour, word in entries:
+        text = f"{word} {counts[word]}"
+        cv2.rectangle(legend, (x, 8), (x + 10, 18), colour, -1)
+        cv2.putText(legend, text, (x + 15, 18), FONT, 0.42, WHITE, 1, cv2.LINE_AA)
+        x += 15 + cv2.getTextSize(text, FONT, 0.42, 1)[0][0] + 16
+    if report.segmentation is not None and report.segmentation.rejected:
+        text = f"rejected by area {len(report.segmentation.rejected)}"
+        cv2.rectangle(legend, (x, 8), (x + 10, 18), GREY, 1)
+        cv2.putText(legend, text, (x + 15, 18), FONT, 0.42, WHITE, 1, cv2.LINE_AA)
+    return np.vstack([picture, legend])
 
 
 def plot_focus_curve(
@@ -117,13 +385,26 @@ def plot_focus_curve(
     plt.close(fig)
 
 
+def _write_png(path: Path, picture: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), picture):
+        raise InputError(f"--images: cannot write {path}")
+
+
 class ChipImageWriter:
     """Writes ``chip-<id>-window.png``, ``chip-<id>-overlay.png`` and
-    ``chip-<id>-focus.png`` into a directory, and records them in the chip's report."""
+    ``chip-<id>-focus.png`` into a directory, and records them in the chip's report; at
+    the end of the run :meth:`write_field` writes ``field.png``."""
 
-    def __init__(self, directory: Path, *, pixel_size_mm: float) -> None:
+    def __init__(
+        self,
+        directory: Path,
+        *,
+        pixel_size_mm: float,
+        recipes: Sequence[LoadedRecipe] = (),
+    ) -> None:
         self.directory = directory
         self.pixel_size_mm = pixel_size_mm
+        self._geometry = {r.family: lead_geometry(r.recipe) for r in recipes}
         try:
             directory.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -140,9 +421,10 @@ class ChipImageWriter:
             path = self.directory / f"{stem}-window.png"
             write_image(path, window)
             chip.images["window"] = str(path)
-            overlay = draw_overlay(art.best_image, chip, art.measurement)
+            geometry = self._geometry.get(chip.family or "")
+            overlay = draw_overlay(art.best_image, chip, art.measurement, geometry=geometry)
             path = self.directory / f"{stem}-overlay.png"
-            cv2.imwrite(str(path), overlay)
+            _write_png(path, overlay)
             chip.images["overlay"] = str(path)
         if chip.focus is not None:
             path = self.directory / f"{stem}-focus.png"
@@ -150,3 +432,12 @@ class ChipImageWriter:
                 chip.focus.curve, chip.focus.z_mm, path, f"chip {chip.id} {chip.family}"
             )
             chip.images["focus_curve"] = str(path)
+
+    def write_field(self, image: np.ndarray | None, report: Report) -> Path | None:
+        """Write ``field.png`` from the segmentation frame and the report's chips (None
+        when there is no frame)."""
+        if image is None:
+            return None
+        path = self.directory / "field.png"
+        _write_png(path, draw_field(image, report, self.pixel_size_mm))
+        return path

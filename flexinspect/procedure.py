@@ -150,6 +150,8 @@ class Procedure:
         self.station_s: dict[str, float] = {}
         self._grabs = 0
         self._shape: tuple[int, int] | None = None
+        #: the segmentation (backlight) frame, for the picture of the field
+        self.segmentation_image: np.ndarray | None = None
 
     # -- the station, counted -----------------------------------------------------------
 
@@ -219,6 +221,7 @@ class Procedure:
         if seg.z_mm is not None:
             self.station.stage.move_z(seg.z_mm)
         image = self._grab()
+        self.segmentation_image = image
         self._shape = (int(image.shape[0]), int(image.shape[1]))
         min_area = min(r.recipe.segmentation.min_area_mm2 for r in self.recipes)
         max_area = max(r.recipe.segmentation.max_area_mm2 for r in self.recipes)
@@ -259,6 +262,7 @@ class Procedure:
             bbox_px=blob.bbox_px,
             window_px=blob.window_px,
             centroid_px=blob.centroid_px,
+            centroid_mm=(blob.centroid_px[0] * ps, blob.centroid_px[1] * ps),
             area_mm2=blob.area_px * ps**2,
             silhouette_mm=(blob.length_px * ps, blob.width_px * ps),
             angle_deg=blob.angle_deg,

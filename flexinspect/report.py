@@ -116,7 +116,14 @@ class LeadsReport(_Model):
 class BodyReport(_Model):
     length_mm: float | None = None
     width_mm: float | None = None
-    angle_deg: float
+    angle_deg: float = Field(
+        description="The part's u axis (along its lead rows; through its two terminals), "
+        "refined from the leads: degrees from the image's +x axis (right) towards +y "
+        "(down), i.e. clockwise on the screen, in (-90, 90]. A part turned "
+        "counter-clockwise by r on the stage (y up) reads -r. Pin 1 is at the -u end of "
+        "the -v row (+v is a quarter turn counter-clockwise from +u on the screen); a "
+        "part symmetric under a half turn reads as its twin turned by 180 degrees."
+    )
 
 
 #: The vocabulary of a finding's ``check``: what was compared with the recipe.
@@ -168,10 +175,23 @@ class ChipReport(_Model):
     family: str | None
     bbox_px: tuple[int, int, int, int]
     window_px: tuple[int, int, int, int]
-    centroid_px: tuple[float, float]
+    centroid_px: tuple[float, float] = Field(
+        description="The silhouette's centroid (x, y) in pixels of the full frame; pixel "
+        "centres at integer coordinates."
+    )
+    centroid_mm: tuple[float, float] = Field(
+        description="centroid_px times the pixel size: the field frame, x right and y "
+        "down from the centre of the image's top-left pixel, in mm."
+    )
     area_mm2: float
     silhouette_mm: tuple[float, float] = Field(description="Long and short side.")
-    angle_deg: float
+    angle_deg: float = Field(
+        description="The backlight silhouette's long side (its minimum-area rectangle): "
+        "degrees from the image's +x axis (right) towards +y (down), i.e. clockwise on "
+        "the screen, in (-90, 90]. It equals body.angle_deg (mod 180) where the long side "
+        "is the u axis (chips, capacitors), and body.angle_deg +- 90 for a SOIC, whose "
+        "long side is the lead span, across the rows."
+    )
     touches_border: bool = False
     focus: FocusReport | None = None
     illumination: IlluminationReport | None = None

@@ -401,6 +401,72 @@ def lead_mask(
     return mask.astype(bool)
 
 
+@dataclass(frozen=True)
+class NominalLead:
+    """Where a lead should be: its side, pin number and rectangle in the image.
+
+    ``corners_px`` are the rectangle's four corners (x, y) in full-frame pixels, in
+    order around it; ``center_px`` its centre.
+    """
+
+    side: str
+    index: int
+    center_px: tuple[float, float]
+    corners_px: tuple[tuple[float, float], ...]
+
+
+def nominal_lead_boxes(
+    geometry: LeadGeometry,
+    center_px: tuple[float, float],
+    angle_deg: float,
+    pixel_size_mm: float,
+    *,
+    axis: Axis = "u",
+) -> list[NominalLead]:
+    """The nominal rectangle of every lead for a part at ``center_px``, ``angle_deg``.
+
+    With the default ``axis="u"`` the pose is a measured one (the
+    :attr:`LeadMeasurement.center_px` and :attr:`~LeadMeasurement.angle_deg` of
+    :func:`measure_leads`), and the sides and pin numbers are those the measurement uses,
+    so the place of a lead it reports missing is the box of the same side and index.
+    With ``axis="long"`` the angle is the silhouette's (as for :func:`lead_mask`) and the
+    naming holds only up to a half turn. In pin order; for a two-terminal part without
+    ``pitch_mm`` each terminal has one box per candidate place
+    (:meth:`LeadGeometry.terminal_centres_mm`: within the body length, then protruding).
+
+    Examples
+    --------
+    >>> g = LeadGeometry("two-terminal", 1, 2.0, 0.5, 0.5, 2.5, 1.0)
+    >>> [(b.side, b.index, b.center_px) for b in nominal_lead_boxes(g, (50, 40), 0, 0.1)]
+    [('-u', 1, (40.0, 40.0)), ('+u', 2, (60.0, 40.0))]
+    """
+    _check_pose_args(center_px, angle_deg, pixel_size_mm)
+    if axis not in ("long", "u"):
+        raise ValueError(f"axis: expected 'long' or 'u', got {axis!r}")
+    u_deg = float(angle_deg) if axis == "u" else _wrap_deg(_u_angle(geometry, angle_deg, axis))
+    pose = _Pose(float(center_px[0]), float(center_px[1]), math.radians(u_deg))
+    p = float(pixel_size_mm)
+    half_w = geometry.lead_width_mm / 2 / p
+    out: list[NominalLead] = []
+    for side, index, across in geometry.nominal_leads():
+        for s0, s1 in _nominal_ranges(geometry):
+            a = np.array([across / p - half_w, across / p + half_w] * 2)
+            a[2:] = a[2:][::-1]
+            s = np.array([s0, s0, s1, s1]) / p
+            x, y = pose.to_image(*_side_uv(side, a, s))
+            mid = _side_uv(side, np.array(across / p), np.array(0.5 * (s0 + s1) / p))
+            cx, cy = pose.to_image(*mid)
+            out.append(
+                NominalLead(
+                    side=side,
+                    index=index,
+                    center_px=(float(cx), float(cy)),
+                    corners_px=tuple((float(xi), float(yi)) for xi, yi in zip(x, y, strict=True)),
+                )
+            )
+    return out
+
+
 def _nominal_ranges(geometry: LeadGeometry) -> list[tuple[float, float]]:
     """Candidate (inner, tip) distances from the centre (mm) of each side's leads."""
     L = geometry.lead_length_mm

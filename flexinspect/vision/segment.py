@@ -5,11 +5,26 @@ binarized (Ridler-Calvard / ISODATA by default, via scikit-image), cleaned with 
 morphology, and split into blobs by ``cv2.connectedComponentsWithStats``; each blob gets a
 window (its bounding box plus a margin) and the rotated rectangle of its silhouette
 (``cv2.minAreaRect``), which identifies the family and the part's orientation.
+
+Blobs come in reading order (:func:`reading_order`): rows top to bottom, left to right
+within a row, a new row starting where the next centroid down lies at least the row
+tolerance (default half the median blob height) below the one before it. The order
+depends on where the parts are, not on how their pixels happen to be scanned: a part
+tilted so that its top corner rises above its left neighbour's top edge keeps its place.
+
+Angles
+------
+``Blob.angle_deg`` is the angle of the silhouette's long side, in degrees, measured from
+the image's +x axis (columns, to the right) towards its +y axis (rows, downwards): with
+y down, a positive angle turns clockwise as seen on the screen. A side is a line, not a
+direction, so the angle is taken in (-90, 90]; 0 is a horizontal long side, 90 a
+vertical one. (For a silhouette whose sides are nearly equal it may jump by 90 degrees.)
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import cv2
@@ -28,10 +43,12 @@ class Blob:
 
     ``bbox_px`` and ``window_px`` are ``(x, y, w, h)``: column and row of the top-left
     corner, width and height. ``centroid_px`` is ``(x, y)``, weighted by the pixels'
-    coverage (sub-pixel). ``rect_px`` is the silhouette's
-    minimum-area rotated rectangle: its long side ``length_px``, short side
-    ``width_px``, and ``angle_deg`` of the long side against the image x axis, in
-    (-90, 90].
+    coverage (sub-pixel), with pixel centres at integer coordinates (pixel (0, 0) covers
+    -0.5 .. 0.5 on both axes). The silhouette's minimum-area rotated rectangle gives its
+    long side ``length_px``, its short side ``width_px`` and ``angle_deg``, the angle of
+    the long side from the image's +x axis towards +y (clockwise on the screen, as y
+    points down), in (-90, 90]. ``label`` is the blob's label in the connected-component
+    image (raster order of its first pixel); ``id`` its 1-based place in reading order.
     """
 
     label: int
@@ -43,6 +60,7 @@ class Blob:
     width_px: float
     angle_deg: float
     touches_border: bool
+    id: int = 0
 
 
 @dataclass(frozen=True)
@@ -81,6 +99,7 @@ def segment(
     close_px: int = 0,
     min_contrast: float = 0.1,
     full_scale: float | None = None,
+    row_tolerance_px: float | None = None,
 ) -> Segmentation:
     """Segment the parts of a backlight image.
 
@@ -108,12 +127,14 @@ def segment(
     full_scale : float, optional
         The image's largest value (default 255 for uint8, 65535 for uint16, else the
         image's maximum).
+    row_tolerance_px : float, optional
+        Centroids whose rows (y) differ by less than this belong to one row of the
+        reading order (default: half the median height of the blobs' bounding boxes).
 
     Returns
     -------
     Segmentation
-        Blobs in order of their label (top to bottom, then left to right, as
-        ``cv2.connectedComponentsWithStats`` scans).
+        Blobs in reading order (:func:`reading_order`), numbered 1, 2, ... in ``id``.
     """
     img = np.asarray(image)
     if img.ndim != 2:
@@ -177,7 +198,47 @@ def segment(
                 touches_border=x == 0 or y == 0 or x + w == cols or y + h == rows,
             )
         )
+    if blobs:
+        if row_tolerance_px is None:
+            row_tolerance_px = 0.5 * float(np.median([b.bbox_px[3] for b in blobs]))
+        order = reading_order([b.centroid_px for b in blobs], row_tolerance_px)
+        blobs = [replace(blobs[i], id=k) for k, i in enumerate(order, start=1)]
     return Segmentation(blobs=blobs, threshold=level, mask=binary.astype(bool), rejected=rejected)
+
+
+def reading_order(centroids: Sequence[tuple[float, float]], row_tolerance_px: float) -> list[int]:
+    """The indices of ``centroids`` (x, y) in reading order: rows top to bottom, then
+    left to right within a row.
+
+    The centroids are sorted by y; a new row starts wherever the next one lies
+    ``row_tolerance_px`` or more below the previous one (rows are told apart by the gaps
+    between them, so a row may be slanted). Within a row they are sorted by x (then y).
+    The result depends only on the positions, not on the order they are given in, and
+    it does not change when the centroids move by less than a quarter of the tolerance
+    as long as the gaps between rows stay at least the tolerance plus that much and the
+    steps within a row stay below the tolerance minus that much (and neighbours in a
+    row stay further apart in x than that).
+
+    Examples
+    --------
+    >>> reading_order([(50, 12), (10, 10), (30, 48), (90, 8)], row_tolerance_px=10)
+    [1, 0, 3, 2]
+    """
+    tol = float(row_tolerance_px)
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"row_tolerance_px: must be finite and >= 0 (got {row_tolerance_px!r})")
+    pts = [(float(x), float(y)) for x, y in centroids]
+    if not all(np.isfinite(v) for p in pts for v in p):
+        raise ValueError("centroids: must be finite (x, y) pairs")
+    by_y = sorted(range(len(pts)), key=lambda i: (pts[i][1], pts[i][0]))
+    rows: list[list[int]] = []
+    previous_y = -np.inf
+    for i in by_y:
+        if not rows or pts[i][1] - previous_y >= tol:
+            rows.append([])
+        rows[-1].append(i)
+        previous_y = pts[i][1]
+    return [i for row in rows for i in sorted(row, key=lambda i: (pts[i][0], pts[i][1]))]
 
 
 def _coverage_centroid(
