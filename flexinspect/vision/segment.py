@@ -213,11 +213,12 @@ def reading_order(centroids: Sequence[tuple[float, float]], row_tolerance_px: fl
     The centroids are sorted by y; a new row starts wherever the next one lies
     ``row_tolerance_px`` or more below the previous one (rows are told apart by the gaps
     between them, so a row may be slanted). Within a row they are sorted by x (then y).
-    The result depends only on the positions, not on the order they are given in, and
-    it does not change when the centroids move by less than a quarter of the tolerance
-    as long as the gaps between rows stay at least the tolerance plus that much and the
-    steps within a row stay below the tolerance minus that much (and neighbours in a
-    row stay further apart in x than that).
+    The result depends only on the positions, not on the order they are given in.
+    Moving every centroid by less than ``d`` changes nothing when, before the move, the
+    rows are at least the tolerance + 2 ``d`` apart, the steps in y within a row are
+    below the tolerance - 2 ``d`` and neighbours in a row are more than 2 ``d`` apart
+    in x. With the default tolerance (half the parts' height) and straight rows of
+    parts that do not overlap in y, that is any ``d`` under a quarter of their height.
 
     Examples
     --------
