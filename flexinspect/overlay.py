@@ -104,7 +104,7 @@ def lead_marks(chip: ChipReport) -> dict[tuple[str, int], str]:
     return marks
 
 
-def _label(
+def draw_label(
     img: np.ndarray,
     text: str,
     at: tuple[float, float],
@@ -180,6 +180,14 @@ def _missing_boxes(
     return out
 
 
+def overlay_scale(w: int, h: int, max_side: int = OVERLAY_SIDE) -> float:
+    """How much an overlay enlarges a w x h window: the largest whole factor (at most 4)
+    that keeps its longer side within ``max_side``, so that every pixel is a square;
+    a window larger than ``max_side`` is shrunk to it."""
+    fit = max_side / max(w, h, 1)
+    return float(min(4, int(fit))) if fit >= 1 else fit
+
+
 def draw_overlay(
     image: np.ndarray,
     chip: ChipReport,
@@ -194,14 +202,14 @@ def draw_overlay(
     part), green when no finding names it, red when a failure does, yellow when only a
     note does; with ``geometry``, each missing lead is a red dashed box at its nominal
     place (from the measured pose). Every lead is named by side and pin on a dark label
-    beyond its tip. The window is scaled to ``max_side`` pixels on its longer side (at
-    most 4x); below it a panel lists the verdict, the lead count, the pitch, the width,
-    the focus and the failures. The frame is green for pass, red for fail, orange for
-    error.
+    beyond its tip. The window is enlarged by :func:`overlay_scale` (at most
+    ``max_side`` pixels on its longer side); below it a panel lists the verdict, the
+    lead count, the pitch, the width, the focus and the failures. The frame is green
+    for pass, red for fail, orange for error.
     """
     x, y, w, h = chip.window_px
     bgr = _to_bgr8(image[y : y + h, x : x + w])
-    scale = min(4.0, max_side / max(w, h))
+    scale = overlay_scale(w, h, max_side)
     size = (max(round(w * scale), 1), max(round(h * scale), 1))
     interpolation = cv2.INTER_NEAREST if scale >= 1 else cv2.INTER_AREA
     bgr = cv2.resize(bgr, size, interpolation=interpolation)
@@ -241,7 +249,7 @@ def draw_overlay(
                 out = _outward(side, float(measurement.angle_deg))
                 labels.append((f"{side}{index}", centre + out * reach, out, RED))
     for text, at, out, lead_colour in labels:
-        _label(bgr, text, (float(at[0]), float(at[1])), lead_colour, away=out)
+        draw_label(bgr, text, (float(at[0]), float(at[1])), lead_colour, away=out)
     cv2.rectangle(bgr, (0, 0), (bgr.shape[1] - 1, bgr.shape[0] - 1), colour, 3)
     return _with_panel(bgr, _panel_lines(chip), colour)
 
@@ -268,10 +276,17 @@ def _panel_lines(chip: ChipReport) -> list[str]:
 
 
 def _wrap(text: str, width_px: int, scale: float) -> list[str]:
-    """``text`` cut at spaces into lines no wider than ``width_px`` in :data:`FONT`."""
+    """``text`` cut into lines no wider than ``width_px`` in :data:`FONT`: after its
+    commas where it can, else at spaces; lines after the first are indented."""
+    words: list[str] = []
+    for chunk in re.split(r"(?<=,) ", text):
+        if cv2.getTextSize(chunk, FONT, scale, 1)[0][0] <= width_px - 16:
+            words.append(chunk)
+        else:
+            words += chunk.split(" ")
     out: list[str] = []
     line = ""
-    for word in text.split(" "):
+    for word in words:
         trial = f"{line} {word}" if line else word
         if line and cv2.getTextSize(trial, FONT, scale, 1)[0][0] > width_px:
             out.append(line)
@@ -313,8 +328,10 @@ def draw_field(
     scale = min(4.0, max_side / max(rows, cols))
     size = (max(round(cols * scale), 1), max(round(rows * scale), 1))
     interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
-    # dimmed, so that the colours stand out on the glowing stage
-    bgr = (cv2.resize(_to_bgr8(img), size, interpolation=interpolation) * 0.5).astype(np.uint8)
+    # dimmed, so that the colours stand out on the glowing stage, and in 64 grey levels,
+    # which the eye does not tell from 128 and which halve the PNG
+    dimmed = cv2.resize(_to_bgr8(img), size, interpolation=interpolation) // 2
+    bgr = np.ascontiguousarray((dimmed // 2) * 2)
 
     def px(p: Any) -> np.ndarray:
         return (np.asarray(p, dtype=float) + 0.5) * scale
@@ -331,8 +348,8 @@ def draw_field(
         centre = px(chip.centroid_px)
         box = cv2.boxPoints(((float(centre[0]), float(centre[1])), (length, width), chip.angle_deg))
         cv2.polylines(bgr, [np.round(box).astype(np.int32)], True, colour, 2, cv2.LINE_AA)
-        _label(bgr, str(chip.id), (float(centre[0]), float(centre[1]) - 8), colour, scale=0.6)
-        _label(bgr, chip.family or "no recipe", (float(centre[0]), float(centre[1]) + 12),
+        draw_label(bgr, str(chip.id), (float(centre[0]), float(centre[1]) - 8), colour, scale=0.6)
+        draw_label(bgr, chip.family or "no recipe", (float(centre[0]), float(centre[1]) + 12),
                colour, scale=0.4)  # fmt: skip
     return _with_legend(bgr, report)
 
@@ -386,7 +403,7 @@ def plot_focus_curve(
 
 
 def _write_png(path: Path, picture: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), picture):
+    if not cv2.imwrite(str(path), picture, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
         raise InputError(f"--images: cannot write {path}")
 
 

@@ -23,10 +23,11 @@ from flexinspect.overlay import (
     RED,
     YELLOW,
     ChipImageWriter,
-    _label,
     draw_field,
+    draw_label,
     draw_overlay,
     lead_marks,
+    overlay_scale,
 )
 from flexinspect.procedure import ChipArtifacts
 from flexinspect.report import (
@@ -51,7 +52,7 @@ RECIPES = [str(p) for p in sorted((ROOT / "recipes").glob("*.yaml"))]
 GEOMETRY = LeadGeometry("dual", 4, 0.3, 0.1, 0.25, 1.2, 0.3)
 PIXEL = 0.01
 WINDOW = (0, 0, 200, 120)
-SCALE = 480 / 200  # the window's long side drawn 480 px wide
+SCALE = 2  # the whole factor that keeps the window's long side within 480 px
 
 
 def lead_columns(k: int) -> tuple[int, int]:
@@ -217,7 +218,7 @@ def test_without_findings_the_marks_come_from_the_sentences_and_the_missing_lead
 
 def test_a_label_is_readable_on_a_bright_lead() -> None:
     white = np.full((60, 120, 3), 255, np.uint8)
-    _label(white, "+v8", (60.0, 30.0), GREEN)
+    draw_label(white, "+v8", (60.0, 30.0), GREEN)
     rows = np.flatnonzero((white != 255).any(axis=(1, 2)))
     cols = np.flatnonzero((white != 255).any(axis=(0, 2)))
     assert rows.min() < 30 < rows.max() and cols.min() < 60 < cols.max()
@@ -229,9 +230,16 @@ def test_a_label_is_readable_on_a_bright_lead() -> None:
     assert text.sum() >= 15  # and the text in its colour on it
     # a label pushed beyond a point in a direction lies wholly on that side of it
     img = np.full((80, 120, 3), 255, np.uint8)
-    _label(img, "-v1", (60.0, 30.0), GREEN, away=np.array([0.0, 1.0]))
+    draw_label(img, "-v1", (60.0, 30.0), GREEN, away=np.array([0.0, 1.0]))
     changed = np.flatnonzero((img != 255).any(axis=(1, 2)))
     assert changed.min() > 30
+
+
+def test_the_overlay_enlarges_by_whole_factors() -> None:
+    assert [overlay_scale(w, 100) for w in (30, 100, 150, 200, 240, 241, 480)] == [
+        4.0, 4.0, 3.0, 2.0, 2.0, 1.0, 1.0,
+    ]  # fmt: skip
+    assert overlay_scale(960, 100) == 0.5
 
 
 @pytest.mark.parametrize(("w", "h"), [(1000, 800), (30, 20), (200, 120)])
@@ -244,7 +252,7 @@ def test_the_overlay_stays_small(w: int, h: int) -> None:
         failures=["a very long reason " * 20],
     )  # fmt: skip
     pic = draw_overlay(img, chip, None)
-    picture_h = round(h * min(4.0, OVERLAY_SIDE / max(w, h)))
+    picture_h = round(h * overlay_scale(w, h))
     assert max(pic.shape[1], picture_h) <= max(OVERLAY_SIDE, 360)
     assert pic.shape[1] >= 360  # wide enough for the panel's text
     panel = pic[picture_h:]
@@ -318,7 +326,7 @@ def test_the_writer_writes_the_overlay_and_the_field(tmp_path: Path) -> None:
     writer = ChipImageWriter(tmp_path / "img", pixel_size_mm=PIXEL)
     writer(ChipArtifacts(chip=chip, best_image=img, measurement=m))
     overlay = cv2.imread(chip.images["overlay"])
-    assert overlay is not None and overlay.shape[1] == 480
+    assert overlay is not None and overlay.shape[1] == 400
     assert chip.images["window"].endswith("chip-1-window.png")
     field, report, _ = field_report()
     path = writer.write_field(field, report)

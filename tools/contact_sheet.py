@@ -4,7 +4,8 @@ Renders the scene (default ``fixtures/scenes/paper-fig11.yaml``) at the stage's 
 the backlight, each basis image (each layer clear and diffused, the projector), all layers
 on clear (the paper's Fig. 2c) and all layers on diffused (Fig. 2d), writes the stack to
 ``out/<scene name>/`` and the sheet to ``out/contact_sheet.png``, and prints both paths.
-The backlight tile carries the ground-truth boxes of the parts.
+The backlight tile carries the ground-truth boxes of the parts, each named (family and
+focus z) on a dark label.
 
 Usage: ``python tools/contact_sheet.py [SCENE] [--out DIR]``
 """
@@ -19,6 +20,7 @@ import cv2
 import numpy as np
 
 from flexinspect.errors import FlexinspectError
+from flexinspect.overlay import draw_label
 from flexinspect.sim.scene import load_scene
 from flexinspect.sim.simulate import basis_state, simulate_stack
 from flexinspect.station.lightstate import LightState, basis_sources
@@ -67,15 +69,14 @@ def main(argv: list[str] | None = None) -> int:
             for part in stack.truth.get("parts", []):
                 x, y, w, h = (round(v * scale) for v in part["bbox_px"])
                 cv2.rectangle(tile, (x, y), (x + w, y + h), (0, 160, 255), 1)
-                cv2.putText(
+                # on a dark label: the backlight around the parts is bright
+                draw_label(
                     tile,
                     f"{part['family']} z={part['focus_z_mm']:g}",
-                    (x, max(y - 4, 38)),
-                    cv2.FONT_HERSHEY_SIMPLEX,
-                    0.45,
+                    (x + w / 2, max(y, 48)),
                     (0, 160, 255),
-                    1,
-                    cv2.LINE_AA,
+                    scale=0.45,
+                    away=np.array([0.0, -1.0]),
                 )
         tiles.append(tile)
     cols = 5
