@@ -8,6 +8,7 @@ where a test wants one missing; the chips' reports are built by hand.
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import cv2
@@ -23,6 +24,7 @@ from flexinspect.overlay import (
     RED,
     YELLOW,
     ChipImageWriter,
+    _missing_boxes,
     draw_field,
     draw_label,
     draw_overlay,
@@ -45,7 +47,13 @@ from flexinspect.report import (
 from flexinspect.stack import StackWriter
 from flexinspect.station.lightstate import LightState
 from flexinspect.station.open import open_replay
-from flexinspect.vision.leads import LeadGeometry, LeadMeasurement, measure_leads
+from flexinspect.vision.leads import (
+    LeadGeometry,
+    LeadMeasurement,
+    lead_mask,
+    measure_leads,
+    nominal_lead_boxes,
+)
 from tests.conftest import ROOT
 
 RECIPES = [str(p) for p in sorted((ROOT / "recipes").glob("*.yaml"))]
@@ -363,3 +371,37 @@ def test_a_run_with_images_writes_field_png_and_numbers_in_reading_order(tmp_pat
     assert chips[2].touches_border
     field = cv2.imread(str(tmp_path / "img" / "field.png"))
     assert field is not None and field.shape[1] == 960
+
+
+def test_nominal_boxes_carry_the_names_the_measurement_uses() -> None:
+    m = measured(part_image())
+    boxes = nominal_lead_boxes(GEOMETRY, m.center_px, m.angle_deg, PIXEL)
+    assert [(b.side, b.index) for b in boxes] == [(s, i) for s, i, _ in GEOMETRY.nominal_leads()]
+    centres = {(b.side, b.index): np.array(b.center_px) for b in boxes}
+    for lead in m.leads:
+        assert np.hypot(*(np.array(lead.center_px) - centres[(lead.side, lead.index)])) < 0.5
+    # each box is the lead's nominal rectangle: 10 px wide, 25 px long
+    for b in boxes:
+        c = np.array(b.corners_px)
+        sides = sorted(float(np.hypot(*(c[i] - c[i - 1]))) for i in range(4))
+        assert sides == pytest.approx([10, 10, 25, 25])
+    # and lies where lead_mask marks the leads
+    mask = lead_mask((120, 200), GEOMETRY, m.center_px, m.angle_deg, PIXEL, margin_px=0, axis="u")
+    for b in boxes:
+        x, y = np.round(b.center_px).astype(int)
+        assert mask[y, x]
+
+
+@pytest.mark.parametrize(("found_at", "expected_x"), [(1.35, 100 - 135), (1.85, 100 - 185)])
+def test_a_missing_terminal_is_drawn_opposite_the_one_found(
+    found_at: float, expected_x: float
+) -> None:
+    """A two-terminal part without a pitch: a terminal may end within the body (a chip)
+    or beyond it (a capacitor); the missing one mirrors the one that was found."""
+    geometry = LeadGeometry("two-terminal", 1, None, 1.6, 0.5, 3.2, 1.6)
+    found = SimpleNamespace(side="+u", index=2, center_mm=(found_at, 0.0))
+    m = SimpleNamespace(center_px=(100.0, 100.0), angle_deg=0.0, pixel_size_mm=0.01,
+                        leads=[found], missing=[("-u", 1)])  # fmt: skip
+    ((side, index, corners),) = _missing_boxes(m, geometry, [("-u", 1)])
+    assert (side, index) == ("-u", 1)
+    assert corners.mean(axis=0) == pytest.approx((expected_x, 100.0))
