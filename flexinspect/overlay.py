@@ -421,7 +421,7 @@ class ChipImageWriter:
     ) -> None:
         self.directory = directory
         self.pixel_size_mm = pixel_size_mm
-        self._geometry = {r.family: lead_geometry(r.recipe) for r in recipes}
+        self._recipes = {r.family: r.recipe for r in recipes}
         try:
             directory.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -430,6 +430,13 @@ class ChipImageWriter:
             ) from None
 
     def __call__(self, art: ChipArtifacts) -> None:
+        try:
+            self._write_chip(art)
+        except OSError as exc:
+            where = exc.filename or self.directory
+            raise InputError(f"--images: cannot write {where} ({exc.strerror or exc})") from None
+
+    def _write_chip(self, art: ChipArtifacts) -> None:
         chip = art.chip
         stem = f"chip-{chip.id}"
         if art.best_image is not None:
@@ -438,7 +445,8 @@ class ChipImageWriter:
             path = self.directory / f"{stem}-window.png"
             write_image(path, window)
             chip.images["window"] = str(path)
-            geometry = self._geometry.get(chip.family or "")
+            recipe = self._recipes.get(chip.family or "")
+            geometry = lead_geometry(recipe) if recipe is not None else None
             overlay = draw_overlay(art.best_image, chip, art.measurement, geometry=geometry)
             path = self.directory / f"{stem}-overlay.png"
             _write_png(path, overlay)

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
+from flexinspect.errors import InputError
 from flexinspect.job import run_job
 from flexinspect.overlay import (
     GREEN,
@@ -405,3 +406,19 @@ def test_a_missing_terminal_is_drawn_opposite_the_one_found(
     ((side, index, corners),) = _missing_boxes(m, geometry, [("-u", 1)])
     assert (side, index) == ("-u", 1)
     assert corners.mean(axis=0) == pytest.approx((expected_x, 100.0))
+
+
+def test_a_picture_that_cannot_be_written_is_one_clear_error(tmp_path: Path) -> None:
+    img = part_image()
+    m = measured(img)
+    directory = tmp_path / "img"
+    writer = ChipImageWriter(directory, pixel_size_mm=PIXEL)
+    directory.rmdir()  # gone in the middle of the run
+    with pytest.raises(InputError) as info:
+        writer(ChipArtifacts(chip=chip_of(m), best_image=img, measurement=m))
+    assert str(info.value) == (
+        f"--images: cannot write {directory / 'chip-1-window.png'} (No such file or directory)"
+    )
+    field, report, _ = field_report()
+    with pytest.raises(InputError, match=r"^--images: cannot write .*field\.png$"):
+        writer.write_field(field, report)
