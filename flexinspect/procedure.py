@@ -180,7 +180,9 @@ class Procedure:
         self.station_s: dict[str, float] = {}
         self._grabs = 0
         self._shape: tuple[int, int] | None = None
-        self._backlight: np.ndarray | None = None
+        #: the segmentation (backlight) frame: the silhouettes the body is measured on,
+        #: and the picture of the field
+        self.segmentation_image: np.ndarray | None = None
 
     # -- the station, counted -----------------------------------------------------------
 
@@ -250,8 +252,8 @@ class Procedure:
         if seg.z_mm is not None:
             self.station.stage.move_z(seg.z_mm)
         image = self._grab()
+        self.segmentation_image = image
         self._shape = (int(image.shape[0]), int(image.shape[1]))
-        self._backlight = image
         min_area = min(r.recipe.segmentation.min_area_mm2 for r in self.recipes)
         max_area = max(r.recipe.segmentation.max_area_mm2 for r in self.recipes)
         margin = max(r.recipe.segmentation.margin_mm for r in self.recipes)
@@ -292,6 +294,7 @@ class Procedure:
             bbox_px=blob.bbox_px,
             window_px=blob.window_px,
             centroid_px=blob.centroid_px,
+            centroid_mm=(blob.centroid_px[0] * ps, blob.centroid_px[1] * ps),
             area_mm2=blob.area_px * ps**2,
             silhouette_mm=(blob.length_px * ps, blob.width_px * ps),
             angle_deg=blob.angle_deg,
@@ -391,10 +394,10 @@ class Procedure:
             "lit" if length is not None else None,
             "lit" if width is not None else None,
         ]
-        if (length is None or width is None) and self._backlight is not None:
+        if (length is None or width is None) and self.segmentation_image is not None:
             t = time.perf_counter()
             sil = vl.silhouette_body(
-                self._backlight,
+                self.segmentation_image,
                 geometry,
                 m.center_px,
                 m.angle_deg,
