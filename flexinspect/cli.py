@@ -1,8 +1,11 @@
 """The command line: parse, call, print, exit status. Nothing else lives here.
 
 Exit status: 0 all chips pass (or the command did what it was asked); 1 some chip failed
-inspection; 2 bad input (recipe, stack, scene, station, flags); 3 hardware or
-communication fault. An error is one line on stderr; ``--debug`` shows the traceback.
+inspection (or none was found); 2 bad input (recipe, stack, scene, station, flags, and
+click's usage errors); 3 hardware or communication fault; 4 internal error (a bug: any
+other exception); 128 + the signal number when a run is stopped by one (130 Ctrl-C, 143
+SIGTERM, 129 SIGHUP). Every error is one line on stderr (``flexinspect: error: ...``,
+``flexinspect: internal error: ...``); ``--debug`` adds the traceback above it.
 """
 
 from __future__ import annotations
@@ -10,34 +13,120 @@ from __future__ import annotations
 import json
 import re
 import sys
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import click
 
 from flexinspect import __version__
-from flexinspect.errors import FlexinspectError
+from flexinspect.errors import (
+    EXIT_HARDWARE,
+    EXIT_INPUT,
+    EXIT_INTERNAL,
+    FlexinspectError,
+    exit_code_of_interrupt,
+)
 
-EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_HARDWARE = 0, 1, 2, 3
+__all__ = ["EXIT_HARDWARE", "EXIT_INPUT", "EXIT_INTERNAL", "main"]
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line (an error line never spans two)."""
+    return " ".join(str(text).split())
+
+
+def _with_notes(exc: BaseException) -> str:
+    notes = [one_line(n) for n in getattr(exc, "__notes__", ())]
+    return "; ".join([one_line(str(exc)), *notes]) if notes else one_line(str(exc))
+
+
+DEBUG = "flexinspect.debug"  # the key of --debug in the context's meta
+
+
+class OneLineUsageError(click.UsageError):
+    """A click usage error shown as one line naming the command and the option, not the
+    usage block (exit status 2)."""
+
+    def __init__(self, exc: click.UsageError) -> None:
+        super().__init__(exc.message, exc.ctx)
+        self.original = exc
+
+    def format_message(self) -> str:
+        return self.original.format_message()
+
+    def show(self, file: Any = None) -> None:
+        ctx = self.ctx
+        where = ""
+        hint = ""
+        if ctx is not None:
+            parts = ctx.command_path.split(" ")[1:]
+            where = f"{' '.join(parts)}: " if parts else ""
+            hint = f" (see '{ctx.command_path} --help')"
+        message = one_line(self.format_message()).rstrip(".")
+        click.echo(f"flexinspect: error: {where}{message}{hint}", err=True)
+
+
+def _one_line_usage(exc: click.UsageError) -> click.UsageError:
+    no_args_is_help = getattr(click.exceptions, "NoArgsIsHelpError", ())
+    if isinstance(exc, OneLineUsageError | no_args_is_help):
+        return exc  # the bare command prints its help, as click does
+    return OneLineUsageError(exc)
 
 
 class FlexGroup(click.Group):
-    """A group that turns flexinspect errors into one line and an exit status."""
+    """A group that turns every error into one line and an exit status: flexinspect's
+    errors their own (2, 3), click's usage errors 2, a signal 128 + its number, any other
+    exception 4 (internal error). ``--debug`` prints the traceback first."""
+
+    def make_context(
+        self,
+        info_name: str | None,
+        args: list[str],
+        parent: click.Context | None = None,
+        **extra: Any,
+    ) -> click.Context:
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except click.UsageError as exc:
+            raise _one_line_usage(exc) from None
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except click.UsageError as exc:
+            raise _one_line_usage(exc) from None
+        except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise
         except FlexinspectError as exc:
-            if ctx.meta.get("flexinspect.debug"):
-                raise
-            click.echo(f"flexinspect: error: {exc}", err=True)
-            ctx.exit(exc.exit_code)
-        except KeyboardInterrupt:
-            if ctx.meta.get("flexinspect.debug"):
-                raise
-            click.echo("flexinspect: interrupted", err=True)
-            ctx.exit(130)
+            _fail(ctx, f"flexinspect: error: {_with_notes(exc)}", exc.exit_code)
+        except KeyboardInterrupt as exc:  # Ctrl-C, or a signal (errors.Interrupted)
+            text = one_line(str(exc)) or "interrupted"
+            if not text.startswith("interrupted"):
+                text = f"interrupted: {text}"
+            _fail(ctx, f"flexinspect: {text}", exit_code_of_interrupt(exc))
+        except BrokenPipeError:
+            raise  # the reader went away (`| head`): click quiets it
+        except Exception as exc:
+            _fail(
+                ctx,
+                f"flexinspect: internal error: {type(exc).__name__}: {_with_notes(exc)}; "
+                + (
+                    "see the traceback above"
+                    if ctx.meta.get(DEBUG)
+                    else "run with --debug for the traceback"
+                ),
+                EXIT_INTERNAL,
+            )
+
+
+def _fail(ctx: click.Context, line: str, code: int) -> NoReturn:
+    """Print the one error line (after the traceback with ``--debug``) and exit."""
+    if ctx.meta.get(DEBUG):
+        traceback.print_exc(file=sys.stderr)
+    click.echo(line, err=True)
+    ctx.exit(code)
 
 
 def _load_stack(path: str) -> Any:
@@ -73,7 +162,7 @@ def _echo_json(data: Any) -> None:
 @click.pass_context
 def main(ctx: click.Context, debug: bool) -> None:
     """flexinspect: recipe-driven inspection of SMD parts (Roh et al. 2002)."""
-    ctx.meta["flexinspect.debug"] = debug
+    ctx.meta[DEBUG] = debug
 
 
 @main.command()
@@ -184,8 +273,8 @@ def curve(
 @click.option(
     "--out",
     required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Where to write the JSON report.",
+    type=click.Path(dir_okay=False, allow_dash=True, path_type=Path),
+    help="Where to write the JSON report ('-': standard output).",
 )
 @click.option(
     "--images",
@@ -214,12 +303,16 @@ def run(
     if not quiet:
         click.echo(
             f"{summary.total} chip(s): {summary.passed} pass, {summary.failed} fail, "
-            f"{summary.error} error; report written to {result.path}",
+            f"{summary.error} error; report written to {_where(result.path)}",
             err=True,
         )
         if result.report.message:
             click.echo(result.report.message, err=True)
     ctx.exit(result.exit_code)
+
+
+def _where(path: Path) -> str:
+    return "stdout" if str(path) == "-" else str(path)
 
 
 def _source(
@@ -258,8 +351,8 @@ def _source(
 @click.option(
     "--report",
     "report_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Where to write the run's report (default: STACK/report.json).",
+    type=click.Path(dir_okay=False, allow_dash=True, path_type=Path),
+    help="Where to write the run's report (default: STACK/report.json; '-': stdout).",
 )
 @click.option("--overwrite", is_flag=True, help="Replace a stack already at --out.")
 @click.option("--quiet", is_flag=True, help="No progress lines on stderr.")
@@ -293,7 +386,7 @@ def record(
         overwrite=overwrite,
     )
     if not quiet:
-        click.echo(f"recorded {out}; report written to {result.path}", err=True)
+        click.echo(f"recorded {out}; report written to {_where(result.path)}", err=True)
     ctx.exit(result.exit_code)
 
 

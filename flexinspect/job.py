@@ -1,32 +1,49 @@
 """One inspection job: recipes + station -> procedure -> report on disk.
 
+Before anything runs, the outputs are checked (:mod:`flexinspect.fsio`): the report, the
+``--images`` directory and a recorded stack may not name an input (a recipe, the scene,
+the station file, a stack or a file in it) nor each other, an existing target must be a
+regular file, and each place must take a file (one is created and removed there).
+
 The report is written atomically when the job ends, however it ends: after the last chip,
-on a fault of the station (exit 3), on bad input met mid-run (exit 2) or on Ctrl-C. A job
-that did not finish is marked ``interrupted: true`` and keeps every chip it inspected. The
-lights are switched off (best effort) on every exit.
+on a fault of the station (exit 3), on bad input met mid-run (exit 2), on an unexpected
+exception (a bug, exit 4), on Ctrl-C, SIGTERM or SIGHUP (exit 128 + the signal), and when
+the station cannot even be opened. A job that did not finish is marked
+``interrupted: true`` with the ``error`` and keeps every chip it inspected. The lights
+are switched off (best effort) on every exit.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as dt
-import os
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 
 from flexinspect import __version__
-from flexinspect.errors import FlexinspectError, InputError
+from flexinspect.errors import EXIT_FAIL, EXIT_OK, FlexinspectError, InputError, Interrupted
+from flexinspect.fsio import (
+    InputPath,
+    OutputPath,
+    check_output_dir,
+    check_output_file,
+    check_outputs,
+)
 from flexinspect.procedure import ChipArtifacts, Procedure, Progress
 from flexinspect.recipe import LoadedRecipe, load_recipes
 from flexinspect.record import start_recording
-from flexinspect.report import RecipeRef, Report, Source, Tool, write_report
-from flexinspect.stack import StackWriter
+from flexinspect.report import STDOUT, RecipeRef, Report, Source, Tool, write_report
+from flexinspect.stack import STACK_FILE, StackWriter
 from flexinspect.station.base import Station
 from flexinspect.station.lightstate import LightState
 
-EXIT_OK, EXIT_FAIL = 0, 1
+#: The signals a job handles like Ctrl-C (``timeout``, systemd and CI send SIGTERM).
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 
 
 @dataclass
@@ -43,19 +60,6 @@ def exit_code_of(report: Report) -> int:
     return EXIT_OK if all(c.verdict == "pass" for c in report.chips) else EXIT_FAIL
 
 
-def check_writable(out: Path) -> None:
-    """Refuse, before anything runs, a report path that cannot be written."""
-    where = out.parent if str(out.parent) else Path(".")
-    try:
-        where.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"--out: cannot create {where} ({exc.strerror or exc})") from None
-    if out.is_dir():
-        raise InputError(f"--out: {out} is a directory; expected the report's file name")
-    if not os.access(where, os.W_OK):
-        raise InputError(f"--out: {where} is not writable")
-
-
 def new_report(recipes: list[LoadedRecipe], source: Source) -> Report:
     return Report(
         tool=Tool(version=__version__),
@@ -63,6 +67,98 @@ def new_report(recipes: list[LoadedRecipe], source: Source) -> Report:
         source=source,
         started_at=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     )
+
+
+def job_inputs(recipes: Sequence[LoadedRecipe], source: Source) -> list[InputPath]:
+    """Everything the job reads: the recipes and what the source names."""
+    from flexinspect.station.open import input_paths
+
+    found = [InputPath("recipe", Path(r.path)) for r in recipes]
+    found += [InputPath(w, p, d) for w, p, d in input_paths(source.kind, source.path)]
+    return found
+
+
+def check_job_outputs(
+    out: Path,
+    inputs: Sequence[InputPath],
+    *,
+    images: Path | None = None,
+    record: Path | None = None,
+    overwrite: bool = False,
+) -> None:
+    """Refuse, before anything runs, outputs that cannot be written where they go or that
+    would replace an input or each other (see :func:`flexinspect.fsio.check_outputs`)."""
+    report_option = "--report" if record is not None else "--out"
+    outputs: list[OutputPath] = []
+    if record is not None:
+        outputs.append(OutputPath("--out", record, "stack"))
+    if str(out) != STDOUT:
+        outputs.append(OutputPath(report_option, out, "file"))
+    if images is not None:
+        outputs.append(OutputPath("--images", images, "pictures"))
+    check_outputs(outputs, inputs)
+    if record is not None and (record / STACK_FILE).exists() and not overwrite:
+        raise InputError(
+            f"--out: {record}: a stack is already there; choose another --out, remove it "
+            "first or give --overwrite"
+        )
+    for item in outputs:
+        if item.kind == "file":
+            check_output_file(item.path, item.option)
+        else:
+            check_output_dir(item.path, item.option)
+
+
+def describe_stop(exc: BaseException) -> str:
+    """The report's ``error`` for the exception that stopped a run."""
+    if isinstance(exc, Interrupted):
+        return f"interrupted by {exc.name}"
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted by the operator (Ctrl-C)"
+    if isinstance(exc, FlexinspectError):
+        return str(exc)
+    if isinstance(exc, Exception):
+        return f"internal error: {type(exc).__name__}: {exc}"
+    return f"stopped: {type(exc).__name__}"
+
+
+def _raise_interrupted(signum: int, _frame: FrameType | None) -> None:
+    raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def stop_signals_raise() -> Iterator[Callable[[], None]]:
+    """SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread while the block
+    runs (elsewhere nothing changes: only the main thread may set handlers).
+
+    Yields ``hold()``: from then on the signals are ignored, so that the cleanup (lights
+    off, the report) is not cut short by a second one. The previous handlers are
+    restored on the way out.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: None
+        return
+    previous = {s: signal.signal(s, _raise_interrupted) for s in STOP_SIGNALS}
+
+    def hold() -> None:
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+
+    try:
+        yield hold
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _stop(report: Report, exc: BaseException) -> None:
+    report.interrupted = True
+    report.error = describe_stop(exc)
+
+
+def _note(exc: BaseException | None, text: str) -> None:
+    if exc is not None:
+        exc.add_note(text)
 
 
 def run_job(
@@ -77,7 +173,7 @@ def run_job(
     basis: bool = False,
     overwrite: bool = False,
 ) -> JobResult:
-    """Run the procedure and write the report to ``out``.
+    """Run the procedure and write the report to ``out`` (``-``: standard output).
 
     With ``record``, every frame grabbed is written into a stack there (see
     :mod:`flexinspect.record`); with ``basis`` also one frame per single source at each
@@ -88,51 +184,78 @@ def run_job(
     """
     t0 = time.perf_counter()
     out = Path(out)
+    images = Path(images) if images is not None else None
+    record = Path(record) if record is not None else None
     recipes = load_recipes(list(recipe_paths))
-    check_writable(out)
-    station = open_station()
-    source.name = source.name or station.name
+    check_job_outputs(
+        out, job_inputs(recipes, source), images=images, record=record, overwrite=overwrite
+    )
     report = new_report(recipes, source)
-    writer: StackWriter | None = None
-    on_focused = None
-    if record is not None:
+
+    def finish(error: BaseException | None) -> None:
+        report.durations_s["total"] = time.perf_counter() - t0
         try:
-            recorder, writer = start_recording(station, record, overwrite=overwrite)
-        except BaseException:
-            station.close()
+            write_report(report, out)
+        except Exception as exc:
+            if error is None:
+                raise
+            _note(error, f"the report was not written: {exc}")
+
+    with stop_signals_raise() as hold:
+        try:
+            station = open_station()
+        except BaseException as exc:
+            hold()
+            _stop(report, exc)
+            finish(exc)
             raise
-        if basis:
-            on_focused = recorder.record_basis
-    sink: Callable[[ChipArtifacts], None] | None = None
-    if images is not None:
-        from flexinspect.overlay import ChipImageWriter
+        report.source.name = report.source.name or station.name
+        error: BaseException | None = None
+        writer: StackWriter | None = None
+        try:
+            on_focused = None
+            if record is not None:
+                recorder, writer = start_recording(station, record, overwrite=overwrite)
+                if basis:
+                    on_focused = recorder.record_basis
+            sink: Callable[[ChipArtifacts], None] | None = None
+            if images is not None:
+                from flexinspect.overlay import ChipImageWriter
 
-        sink = ChipImageWriter(Path(images), pixel_size_mm=station.pixel_size_mm)
-    try:
-        from flexinspect.recipe import check_layers
+                sink = ChipImageWriter(images, pixel_size_mm=station.pixel_size_mm)
+            from flexinspect.recipe import check_layers
 
-        for item in recipes:
-            check_layers(item, station.lights.n_layers)
-        procedure = Procedure(
-            station, recipes, progress=progress, chip_sink=sink, on_focused=on_focused
-        )
-        procedure.run(report)
-    except KeyboardInterrupt:
-        report.interrupted = True
-        report.error = "interrupted by the operator (Ctrl-C)"
-        raise
-    except FlexinspectError as exc:
-        report.interrupted = True
-        report.error = str(exc)
-        raise
-    finally:
-        with contextlib.suppress(Exception):
+            for item in recipes:
+                check_layers(item, station.lights.n_layers)
+            procedure = Procedure(
+                station, recipes, progress=progress, chip_sink=sink, on_focused=on_focused
+            )
+            procedure.run(report)
+        except BaseException as exc:
+            error = exc
+            _stop(report, exc)
+        hold()
+        cleanup: Exception | None = None
+        try:
             station.lights.apply(LightState())
+        except Exception as exc:  # best effort: the run's own error matters more
+            note = f"the lights could not be switched off: {exc}"
+            report.message = f"{report.message}; {note}" if report.message else note
         station.close()
         if writer is not None and writer.frames:
-            truth = station.meta.get("truth")
-            writer.set_truth(truth if isinstance(truth, dict) else None)
-            writer.close()
-        report.durations_s["total"] = time.perf_counter() - t0
-        write_report(report, out)
+            try:
+                truth = station.meta.get("truth")
+                writer.set_truth(truth if isinstance(truth, dict) else None)
+                writer.close()
+            except Exception as exc:
+                cleanup = exc
+                if not report.interrupted:
+                    report.interrupted = True
+                    report.error = f"the recording was not written: {describe_stop(exc)}"
+                _note(error, f"the recording was not written: {exc}")
+        finish(error or cleanup)
+        if error is not None:
+            raise error
+        if cleanup is not None:
+            raise cleanup
     return JobResult(report=report, path=out, exit_code=exit_code_of(report))

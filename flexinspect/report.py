@@ -3,23 +3,27 @@
 One report per run: the tool, the recipes (name and sha256), the station or stack, the
 start time and durations, one entry per segmented object in segmentation order, and a
 summary of verdicts. The JSON file is written atomically (a temporary file, then a
-rename), so a reader never sees half a report; a run that is interrupted still writes
-what it measured, marked ``interrupted: true``.
+rename; :mod:`flexinspect.fsio`), so a reader never sees half a report, with the usual
+permissions; ``-`` writes it to standard output. It is always JSON: a non-finite value
+(a bug upstream) is written as ``null`` and named in ``message``. A run that is
+interrupted still writes what it measured, marked ``interrupted: true``.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
+import math
+import sys
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from flexinspect.errors import InputError
+from flexinspect.fsio import write_atomic
 
 SCHEMA = "flexinspect-report/1"
+#: The report path that means standard output (``--out -``).
+STDOUT = "-"
 Verdict = Literal["pass", "fail", "error"]
 
 
@@ -245,7 +249,8 @@ class Report(_Model):
     model_config = ConfigDict(extra="forbid", populate_by_name=True, serialize_by_alias=True)
 
     def to_json(self) -> str:
-        return json.dumps(self.model_dump(mode="json", by_alias=True), indent=2) + "\n"
+        """JSON text (see :func:`report_json`: no NaN or Infinity, ever)."""
+        return report_json(self)
 
 
 def report_json_schema() -> dict[str, Any]:
@@ -256,25 +261,46 @@ def report_json_schema() -> dict[str, Any]:
     return schema
 
 
-def write_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write the report ({exc.strerror or exc})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+def _finite(value: Any, where: str, bad: list[str]) -> Any:
+    """``value`` (JSON data) with every non-finite float replaced by None, its place
+    appended to ``bad``."""
+    if isinstance(value, float):
+        if math.isfinite(value):
+            return value
+        bad.append(where or "(top)")
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v, f"{where}.{k}" if where else str(k), bad) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v, f"{where}[{i}]", bad) for i, v in enumerate(value)]
+    return value
+
+
+def report_json(report: Report) -> str:
+    """The report as JSON text, never with NaN or Infinity (they are not JSON).
+
+    A non-finite measured value is a bug upstream: it is written as ``null`` and the
+    places are named in the report's ``message`` (so the CLI prints them).
+    """
+    bad: list[str] = []
+    data = _finite(report.model_dump(mode="json", by_alias=True), "", bad)
+    if bad:
+        more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+        note = (
+            f"non-finite value(s) written as null (a bug; please report it): "
+            f"{', '.join(bad[:5])}{more}"
+        )
+        if note not in (report.message or ""):
+            report.message = f"{report.message}; {note}" if report.message else note
+        data["message"] = report.message
+    return json.dumps(data, indent=2, allow_nan=False) + "\n"
 
 
 def write_report(report: Report, path: str | Path) -> Path:
-    """Write the report as JSON, atomically."""
-    return write_atomic(path, report.to_json())
+    """Write the report as JSON, atomically (``-``: to standard output)."""
+    text = report.to_json()
+    if str(path) == STDOUT:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        return Path(STDOUT)
+    return write_atomic(path, text)

@@ -32,3 +32,32 @@ def open_station_file(path: str | Path) -> Station:
 
     config, _ = load_station(path)
     return modbus_station(config, Path(path).parent)
+
+
+def input_paths(kind: str, path: str | Path) -> list[tuple[str, Path, bool]]:
+    """What a source reads, as ``(what, path, is a stack directory)``: the scene, the
+    stack, or the station file and the stack or scene its camera names (relative to its
+    directory), so that no output of a run is written over them.
+
+    A station file that does not load names only itself: opening it reports why.
+    """
+    path = Path(path)
+    if kind == "simulate":
+        return [("scene", path, False)]
+    if kind == "replay":
+        return [("stack", path, True)]
+    found = [("station file", path, False)]
+    from flexinspect.errors import FlexinspectError
+    from flexinspect.station.config import load_station
+
+    try:
+        config, _ = load_station(path)
+    except (FlexinspectError, OSError):
+        return found
+    camera = config.camera
+    named = (("stack", camera.replay, True), ("scene", camera.simulated, False))
+    for what, name, is_stack in named:
+        if name is not None:
+            ref = Path(name)
+            found.append((what, ref if ref.is_absolute() else path.parent / ref, is_stack))
+    return found
