@@ -80,9 +80,10 @@ def refuse_special(path: Path, option: str) -> os.stat_result | None:
     except OSError as exc:
         raise InputError(f"{option}: {path}: cannot be examined ({exc.strerror or exc})") from None
     if not stat.S_ISREG(st.st_mode):
+        hint = f"; '{option} -' writes to stdout" if option.startswith("--") else ""
         raise InputError(
-            f"{option}: {path} is {kind_of(st.st_mode)}; expected a regular file or a new "
-            "file name (nothing is written over anything else)"
+            f"{option}: {path} is {kind_of(st.st_mode)}, not a regular file; nothing is "
+            f"written over it{hint}"
         )
     return st
 
