@@ -122,14 +122,10 @@ def describe_stop(exc: BaseException) -> str:
     return f"stopped: {type(exc).__name__}"
 
 
-def _raise_interrupted(signum: int, _frame: FrameType | None) -> None:
-    raise Interrupted(signum)
-
-
 @contextlib.contextmanager
 def stop_signals_raise() -> Iterator[Callable[[], None]]:
     """SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread while the block
-    runs (elsewhere nothing changes: only the main thread may set handlers).
+    runs, once (elsewhere nothing changes: only the main thread may set handlers).
 
     Yields ``hold()``: from then on the signals are ignored, so that the cleanup (lights
     off, the report) is not cut short by a second one. The previous handlers are
@@ -138,17 +134,22 @@ def stop_signals_raise() -> Iterator[Callable[[], None]]:
     if threading.current_thread() is not threading.main_thread():
         yield lambda: None
         return
-    previous = {s: signal.signal(s, _raise_interrupted) for s in STOP_SIGNALS}
+    armed = [True]
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        if armed[0]:
+            armed[0] = False
+            raise Interrupted(signum)
 
     def hold() -> None:
-        for s in STOP_SIGNALS:
-            signal.signal(s, signal.SIG_IGN)
+        armed[0] = False
 
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
         yield hold
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        for s, old in previous.items():
+            signal.signal(s, old)
 
 
 def _stop(report: Report, exc: BaseException) -> None:
@@ -231,10 +232,11 @@ def run_job(
                 station, recipes, progress=progress, chip_sink=sink, on_focused=on_focused
             )
             procedure.run(report)
+            hold()
         except BaseException as exc:
+            hold()
             error = exc
             _stop(report, exc)
-        hold()
         cleanup: Exception | None = None
         try:
             station.lights.apply(LightState())

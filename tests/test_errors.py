@@ -105,6 +105,10 @@ def test_usage_errors_are_one_line_and_exit_2(args: list[str], line: str) -> Non
 def test_help_still_prints_the_usage() -> None:
     code, out, _ = cli("run", "--help")
     assert code == 0 and out.startswith("Usage: main run [OPTIONS] RECIPES...")
+    code, out, err = cli()  # a bare command prints its help, as click does
+    assert code == 2 and "Commands:" in out + err
+    code, out, _ = cli("--version")
+    assert code == 0 and out.startswith("flexinspect, version ")
 
 
 class Observed:
