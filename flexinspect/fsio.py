@@ -307,6 +307,8 @@ def _check_dir(out: OutputPath, inputs: Sequence[InputPath], outputs: Sequence[O
             raise InputError(
                 f"{out.option}: {out.path} holds {_name(item)}, which a picture would replace"
             )
+    if out.kind == "pictures":
+        _check_pictures(out, inputs)
     for other in outputs:
         if other is out or other.kind == "file":
             continue  # a file against a directory is checked from the file's side
@@ -315,6 +317,31 @@ def _check_dir(out: OutputPath, inputs: Sequence[InputPath], outputs: Sequence[O
             raise InputError(
                 f"{out.option}: {out.path} and {other.option} {other.path} overlap; "
                 "choose two separate directories"
+            )
+
+
+def _check_pictures(out: OutputPath, inputs: Sequence[InputPath]) -> None:
+    """A picture already in the directory that is a symbolic or hard link of an input:
+    writing the picture would write through it."""
+    try:
+        names = [e for e in os.scandir(out.path) if PICTURE_NAME.match(e.name)]
+    except OSError:
+        return  # not there yet: nothing in it
+    for entry in names:
+        path = Path(entry.path)
+        real = _real(path)
+        for item in inputs:
+            src = _real(item.path)
+            if real == src or (item.directory and _inside(real, src)):
+                raise InputError(
+                    f"{out.option}: {path} leads to {_name(item)}; writing the picture "
+                    "would replace it"
+                )
+        linked = _hard_link_of(path, inputs)
+        if linked is not None:
+            raise InputError(
+                f"{out.option}: {path} is a hard link of {_name(linked)} (the same file); "
+                "writing the picture would replace it"
             )
 
 

@@ -352,3 +352,46 @@ def test_a_report_is_always_json(values: list[float], total: float) -> None:
         assert data["chips"][0]["durations_s"][f"d{i}"] == (v if math.isfinite(v) else None)
     expected_total = total if math.isfinite(total) else None
     assert data["durations_s"]["total"] == expected_total
+
+
+@pytest.mark.parametrize("link", ["symbolic", "hard"])
+def test_a_picture_that_is_a_link_of_an_input_is_refused(work: dict[str, Path], link: str) -> None:
+    images = work["dir"] / "img"
+    images.mkdir()
+    picture = images / "chip-2-focus.png"
+    if link == "symbolic":
+        picture.symlink_to(work["recipe"])
+        said = f"{picture} leads to the recipe {work['recipe']}"
+    else:
+        os.link(work["recipe"], picture)
+        said = f"{picture} is a hard link of the recipe {work['recipe']} (the same file)"
+    code, _, err = cli(
+        "run", work["recipe"], "--simulate", work["scene"], "--out", work["dir"] / "r.json",
+        "--images", images,
+    )  # fmt: skip
+    assert code == 2
+    assert one_error(err) == (
+        f"flexinspect: error: --images: {said}; writing the picture would replace it"
+    )
+    assert work["recipe"].read_bytes() == RECIPE.read_bytes()
+
+
+@given(
+    hops=st.lists(st.sampled_from([".", "sub/..", "alias/..", "alias/../sub/.."]), max_size=4),
+    via_alias=st.booleans(),
+)
+def test_any_spelling_of_an_input_is_the_input(
+    tmp_path_factory: pytest.TempPathFactory, hops: list[str], via_alias: bool
+) -> None:
+    from flexinspect.fsio import InputPath, OutputPath, check_outputs
+
+    root = tmp_path_factory.getbasetemp() / "spellings"
+    if not root.exists():
+        (root / "sub").mkdir(parents=True)
+        (root / "alias").symlink_to(root / "sub")
+        (root / "sub" / "recipe.yaml").write_text("family: x\n")
+    inputs = [InputPath("recipe", root / "sub" / "recipe.yaml")]
+    spelled = root.joinpath(*hops, "alias" if via_alias else "sub", "recipe.yaml")
+    with pytest.raises(InputError, match=r"is the recipe .*; the report would replace it"):
+        check_outputs([OutputPath("--out", spelled)], inputs)
+    check_outputs([OutputPath("--out", spelled.with_name("report.json"))], inputs)  # fine
