@@ -229,6 +229,9 @@ class Procedure:
             chip = self._chip(k, len(blobs), blob)
             report.chips.append(chip.chip)
             report.summary = Summary.of(report.chips)
+            # Announced only once it is in the report: a stop right after the line
+            # keeps the chip.
+            self.progress(_progress_line(k, len(blobs), chip.chip))
             for step, seconds in chip.chip.durations_s.items():
                 durations[step] = durations.get(step, 0.0) + seconds
             if self.chip_sink is not None:
@@ -322,7 +325,6 @@ class Procedure:
         chip.acquisitions = self._grabs - grabs0
         if trips0 is not None:
             chip.round_trips = (self._round_trips() or 0) - trips0
-        self.progress(_progress_line(k, n, chip))
         return art
 
     def _inspect_chip(self, art: ChipArtifacts, blob: Blob, item: LoadedRecipe) -> None:
