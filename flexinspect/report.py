@@ -206,7 +206,7 @@ class ChipReport(_Model):
     centroid_mm: tuple[float, float] | None = Field(
         None,
         description="centroid_px times the pixel size: the field frame, x right and y "
-        "down from the centre of the image's top-left pixel, in mm."
+        "down from the centre of the image's top-left pixel, in mm.",
     )
     area_mm2: float
     silhouette_mm: tuple[float, float] = Field(description="Long and short side.")
