@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import re
 import sys
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,8 +23,36 @@ from flexinspect.errors import FlexinspectError
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_HARDWARE = 0, 1, 2, 3
 
 
+class OnceCommand(click.Command):
+    """A command whose options each take one value, given once: click keeps the last of
+    ``--replay A --replay B`` silently, this refuses it (exit status 2, one line)."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        from flexinspect.errors import InputError
+
+        try:  # click's parser lists an option once per appearance
+            _, _, order = self.make_parser(ctx).parse_args(args=list(args))
+        except click.UsageError:
+            order = []  # reported by the parse below, as click words it
+        seen = Counter(
+            p
+            for p in order
+            if isinstance(p, click.Option) and not (p.multiple or p.count or p.is_flag)
+        )
+        for param, times in seen.items():
+            if times > 1:
+                name = max(param.opts, key=len)
+                raise InputError(
+                    f"{name}: given {times} times; expected it once (a second {name} "
+                    "would silently replace the first)"
+                )
+        return super().parse_args(ctx, args)
+
+
 class FlexGroup(click.Group):
     """A group that turns flexinspect errors into one line and an exit status."""
+
+    command_class = OnceCommand
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -40,10 +69,10 @@ class FlexGroup(click.Group):
             ctx.exit(130)
 
 
-def _load_stack(path: str) -> Any:
+def _load_stack(path: str, *, strict: bool = False) -> Any:
     from flexinspect.stack import open_stack
 
-    return open_stack(path)
+    return open_stack(path, strict=strict)
 
 
 def _lights(text: str | None) -> Any:
@@ -89,6 +118,12 @@ def main(ctx: click.Context, debug: bool) -> None:
     "--lights", "lights_json", help="Light state as JSON, e.g. '{\"leds\":[100,100,100]}'."
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the whole result as JSON.")
+@click.option(
+    "--strict",
+    is_flag=True,
+    help="Answer a grab only within the stack's z_tolerance_mm (0.001 mm when it gives "
+    "none) of a recorded frame of its light state or of the single sources composing it.",
+)
 def focus(
     stack: str,
     roi: str | None,
@@ -100,12 +135,13 @@ def focus(
     max_acquisitions: int | None,
     lights_json: str | None,
     as_json: bool,
+    strict: bool,
 ) -> None:
     """Autofocus on a recorded STACK (directory with stack.yaml) and print the result."""
     from flexinspect import sweep
     from flexinspect.vision.focus import DEFAULT_MEASURE
 
-    st = _load_stack(stack)
+    st = _load_stack(stack, strict=strict)
     result = sweep.focus_stack(
         st,
         window=sweep.parse_roi(roi, st.shape),
@@ -137,6 +173,12 @@ def focus(
 @click.option("--lights", "lights_json", help="Light state as JSON.")
 @click.option("--json", "as_json", is_flag=True, help="Print the curves as JSON.")
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), help="Write a PNG.")
+@click.option(
+    "--strict",
+    is_flag=True,
+    help="Answer a grab only within the stack's z_tolerance_mm (0.001 mm when it gives "
+    "none) of a recorded frame of its light state or of the single sources composing it.",
+)
 def curve(
     stack: str,
     roi: str | None,
@@ -144,12 +186,13 @@ def curve(
     lights_json: str | None,
     as_json: bool,
     plot: Path | None,
+    strict: bool,
 ) -> None:
     """The exhaustive focus curve of a recorded STACK: each measure at every z."""
     from flexinspect import sweep
     from flexinspect.vision.focus import DEFAULT_MEASURE, MEASURES
 
-    st = _load_stack(stack)
+    st = _load_stack(stack, strict=strict)
     names = list(measures) or [DEFAULT_MEASURE]
     if "all" in names:
         names = list(MEASURES)
@@ -193,6 +236,13 @@ def curve(
     help="Write per chip the focused window, an overlay and the focus curve.",
 )
 @click.option("--quiet", is_flag=True, help="No progress lines on stderr.")
+@click.option(
+    "--strict",
+    is_flag=True,
+    help="With --replay: answer a grab only within the stack's z_tolerance_mm (0.001 mm "
+    "when it gives none) of a recorded frame of its light state or of the single sources "
+    "composing it.",
+)
 @click.pass_context
 def run(
     ctx: click.Context,
@@ -203,13 +253,19 @@ def run(
     out: Path,
     images: Path | None,
     quiet: bool,
+    strict: bool,
 ) -> None:
     """Inspect every part with the RECIPE files (the paper's Fig. 10) and write a report."""
     from flexinspect.job import run_job
 
-    source, opener = _source(scene=scene, stack=stack, station=station)
+    source, opener = _source(scene=scene, stack=stack, station=station, strict=strict)
+    warnings = _replay_warnings(stack, recipes) if stack is not None else []
+    for line in warnings:
+        click.echo(f"flexinspect: warning: {line}", err=True)
     progress = None if quiet else (lambda line: click.echo(line, err=True))
-    result = run_job(list(recipes), opener, source, out, images=images, progress=progress)
+    result = run_job(
+        list(recipes), opener, source, out, images=images, progress=progress, warnings=warnings
+    )
     summary = result.report.summary
     if not quiet:
         click.echo(
@@ -222,10 +278,23 @@ def run(
     ctx.exit(result.exit_code)
 
 
+def _replay_warnings(stack: str, recipes: Sequence[str]) -> list[str]:
+    """One line per recipe that differs from the one the stack was recorded with."""
+    from flexinspect.recipe import load_recipes
+    from flexinspect.record import recipe_drift
+
+    return recipe_drift(stack, load_recipes(list(recipes)))
+
+
 def _source(
-    *, scene: str | None, stack: str | None = None, station: str | None = None
+    *,
+    scene: str | None,
+    stack: str | None = None,
+    station: str | None = None,
+    strict: bool = False,
 ) -> tuple[Any, Any]:
     """The report's source and a function that opens the station, from the options."""
+    from flexinspect.errors import InputError
     from flexinspect.report import Source
     from flexinspect.station import open as stations
 
@@ -239,11 +308,14 @@ def _source(
             "give exactly one of --simulate SCENE, --replay STACK or --station STATION"
         )
     kind, path = chosen[0]
-    openers = {
-        "simulate": stations.open_simulated,
-        "replay": stations.open_replay,
-        "station": stations.open_station_file,
-    }
+    if strict and kind != "replay":
+        raise InputError(
+            f"--strict: applies to --replay STACK only (how a recorded stack answers); "
+            f"not to --{kind}"
+        )
+    if kind == "replay":
+        return Source(kind=kind, path=path), lambda: stations.open_replay(path, strict=strict)
+    openers = {"simulate": stations.open_simulated, "station": stations.open_station_file}
     return Source(kind=kind, path=path), lambda: openers[kind](path)
 
 

@@ -12,7 +12,7 @@ import contextlib
 import datetime as dt
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -80,12 +80,14 @@ def run_job(
     record: str | Path | None = None,
     basis: bool = False,
     overwrite: bool = False,
+    warnings: Sequence[str] = (),
 ) -> JobResult:
     """Run the procedure and write the report to ``out``.
 
     With ``record``, every frame grabbed is written into a stack there (see
     :mod:`flexinspect.record`); with ``basis`` also one frame per single source at each
-    focused z. The stack is closed (written) however the run ends.
+    focused z. The stack is closed (written) however the run ends. ``warnings`` go into
+    the report's ``warnings``.
 
     Raises the error that stopped the run (after the report is written); otherwise
     returns the report and the exit status it calls for.
@@ -97,6 +99,7 @@ def run_job(
     station = open_station()
     source.name = source.name or station.name
     report = new_report(recipes, source)
+    report.warnings.extend(warnings)
     writer: StackWriter | None = None
     on_focused = None
     if record is not None:

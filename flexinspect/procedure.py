@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import cv2
@@ -38,6 +38,7 @@ from flexinspect.report import (
     IlluminationReport,
     LeadReport,
     LeadsReport,
+    ReplayReport,
     Report,
     SegmentationReport,
     Stats,
@@ -287,6 +288,8 @@ class Procedure:
         ps = self.station.pixel_size_mm
         grabs0 = self._grabs
         trips0 = self._round_trips()
+        replay = self.station.replay_counts  # how a replayed stack answers (or None)
+        replay0 = replay() if replay is not None else None
         match = match_recipe(blob, self.recipes, ps)
         chip = ChipReport(
             id=k,
@@ -322,6 +325,8 @@ class Procedure:
         chip.acquisitions = self._grabs - grabs0
         if trips0 is not None:
             chip.round_trips = (self._round_trips() or 0) - trips0
+        if replay is not None and replay0 is not None:
+            chip.replay = ReplayReport(**asdict(replay() - replay0))
         self.progress(_progress_line(k, n, chip))
         return art
 

@@ -190,6 +190,16 @@ class Finding(_Model):
     message: str
 
 
+class ReplayReport(_Model):
+    """How a replayed stack answered a chip's grabs."""
+
+    exact: int = Field(0, description="A frame of the light state at that z.")
+    nearest: int = Field(
+        0, description="A frame of the light state at the nearest z within the tolerance."
+    )
+    superposed: int = Field(0, description="Composed from single-source frames.")
+
+
 class ChipReport(_Model):
     id: int
     family: str | None
@@ -226,6 +236,9 @@ class ChipReport(_Model):
     durations_s: dict[str, float] = Field(default_factory=dict)
     acquisitions: int = 0
     round_trips: int | None = None
+    replay: ReplayReport | None = Field(
+        None, description="On a replayed stack: how its grabs were answered."
+    )
     images: dict[str, str] = Field(default_factory=dict)
 
 
@@ -281,6 +294,11 @@ class Report(_Model):
     interrupted: bool = False
     error: str | None = None
     message: str | None = None
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="What the run found suspicious but did not stop for (e.g. a recipe "
+        "that differs from the one the replayed stack was recorded with).",
+    )
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True, serialize_by_alias=True)
 

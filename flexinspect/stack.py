@@ -34,7 +34,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -42,13 +42,41 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, model_validator
 
 from flexinspect.errors import InputError, ReplayError
+from flexinspect.images import (
+    DEFAULT_MAX_IMAGE_PIXELS,
+    ImageHeader,
+    check_header,
+    read_header,
+    read_image,
+    to_gray,
+    write_image,
+)
 from flexinspect.station.lightstate import LightState
 from flexinspect.yamlio import YamlDocument, load_yaml, validate
+
+__all__ = [  # read_image, to_gray and write_image live in flexinspect.images
+    "FORMAT",
+    "Answer",
+    "FrameSpec",
+    "Stack",
+    "StackSpec",
+    "StackWriter",
+    "open_stack",
+    "read_image",
+    "stack_json_schema",
+    "to_gray",
+    "write_image",
+    "write_stack",
+]
 
 FORMAT = "flexinspect-stack/1"
 STACK_FILE = "stack.yaml"
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg")
 SINGLE_Z_TOLERANCE_MM = 0.001
+#: Under ``--strict``, the tolerance of a stack that gives no ``z_tolerance_mm``.
+STRICT_TOLERANCE_MM = 0.001
+#: A frame at most this far from the asked z answers it exactly.
+EXACT_Z_MM = 1e-6
 _EPS = 1e-9
 DEFAULT_CACHE_BYTES = 512 * 1024 * 1024
 
@@ -135,58 +163,6 @@ def stack_json_schema() -> dict[str, Any]:
     return schema
 
 
-# -- images ---------------------------------------------------------------------------
-
-
-def read_image(path: str | Path) -> np.ndarray:
-    """Read an image file as a 2-D grayscale uint8 or uint16 array.
-
-    PNG and TIFF at 8 or 16 bits are read as they are; JPEG and colour images are
-    converted to grayscale (ITU-R BT.601 weights, as OpenCV does).
-
-    Raises
-    ------
-    InputError
-        When the file is missing, cannot be decoded, or is not 8/16-bit.
-    """
-    path = Path(path)
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such image file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the image ({exc.strerror or exc})") from None
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if image is None:
-        raise InputError(f"{path}: cannot decode the image (expected PNG, TIFF or JPEG)")
-    image = to_gray(image)
-    if image.dtype not in (np.uint8, np.uint16):
-        raise InputError(f"{path}: {image.dtype} image, expected 8- or 16-bit grayscale")
-    return image
-
-
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """A colour (BGR or BGRA, as OpenCV decodes and captures) or one-channel image as a
-    contiguous 2-D grayscale array (ITU-R BT.601 weights)."""
-    if image.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        image = image[:, :, 0] if image.shape[2] == 1 else cv2.cvtColor(image, code)
-    return np.ascontiguousarray(image)
-
-
-def write_image(path: str | Path, image: np.ndarray) -> None:
-    """Write a 2-D uint8/uint16 image as PNG or TIFF (by the suffix)."""
-    path = Path(path)
-    if image.ndim != 2 or image.dtype not in (np.uint8, np.uint16):
-        raise ValueError(
-            f"image must be 2-D uint8 or uint16, got {image.dtype} of shape {image.shape}"
-        )
-    ok, buf = cv2.imencode(path.suffix or ".png", image)
-    if not ok:
-        raise InputError(f"{path}: cannot encode the image as {path.suffix}")
-    buf.tofile(path)
-
-
 class _ByteLRU:
     """A least-recently-used cache of arrays bounded by their total size in bytes."""
 
@@ -224,6 +200,21 @@ class _Basis:
     weight: float
 
 
+@dataclass(frozen=True)
+class Answer:
+    """How the stack answered one grab.
+
+    ``exact``: a frame of that light state at that z (within 1 nm); ``nearest``: a frame
+    of that light state at the nearest recorded z within the tolerance; ``superposed``:
+    composed from single-source frames. ``dz_mm`` is the largest distance between the
+    asked z and a frame used.
+    """
+
+    kind: Literal["exact", "nearest", "superposed"]
+    dz_mm: float
+    frames: tuple[int, ...]
+
+
 class Stack:
     """A ``flexinspect-stack/1`` stack opened for replay. Use :func:`open_stack`."""
 
@@ -234,16 +225,19 @@ class Stack:
         doc: YamlDocument,
         *,
         cache_bytes: int = DEFAULT_CACHE_BYTES,
+        max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS,
+        strict: bool = False,
     ) -> None:
         self.directory = directory
         self.spec = spec
         self.doc = doc
         self.frames = spec.frames
+        self.max_image_pixels = max_image_pixels
+        self.strict = strict
         self._paths = [self._resolve_image(i, f) for i, f in enumerate(spec.frames)]
         self._cache = _ByteLRU(cache_bytes)
-        self._shape: tuple[int, int] | None = None
-        self._shape_from: int | None = None
-        self._dtype: np.dtype[Any] | None = None
+        self._headers: dict[int, ImageHeader] = {}
+        self._first: tuple[int, ImageHeader] | None = None  # what every frame must match
         self.decodes = 0
 
         by_state: dict[LightState, list[tuple[float, int]]] = {}
@@ -318,15 +312,30 @@ class Stack:
         return min(zs), max(zs)
 
     @property
+    def single_z_mm(self) -> float | None:
+        """The z of every frame when the stack holds frames at one z only, else None."""
+        lo, hi = self.z_range
+        return lo if hi - lo <= _EPS else None
+
+    @property
     def travel_mm(self) -> tuple[float, float]:
-        """The replay stage's travel: ``travel_mm`` when given, else the recorded range."""
+        """The replay stage's travel: ``travel_mm`` when given, else the recorded range;
+        ``[z, z]`` for a stack with frames at one z only (a stage that cannot move:
+        nothing elsewhere could be answered)."""
+        single = self.single_z_mm
+        if single is not None:
+            return (single, single)
         if self.spec.travel_mm is not None:
             return self.spec.travel_mm
         return self.z_range
 
     @property
     def start_z_mm(self) -> float:
-        """Where a replay stage starts: ``start_z_mm``, else the first frame's z."""
+        """Where a replay stage starts: ``start_z_mm``, else the first frame's z (the
+        only z of a one-z stack)."""
+        single = self.single_z_mm
+        if single is not None:
+            return single
         if self.spec.start_z_mm is not None:
             return self.spec.start_z_mm
         return self.frames[0].z_mm
@@ -344,11 +353,12 @@ class Stack:
 
     @property
     def shape(self) -> tuple[int, int]:
-        """(rows, columns) of the frames (decodes the first frame when needed)."""
-        if self._shape is None:
-            self.image(0)
-        assert self._shape is not None
-        return self._shape
+        """(rows, columns) of the frames (reads the first frame's header when needed)."""
+        if self._first is None:
+            self.header(0)
+        assert self._first is not None
+        header = self._first[1]
+        return (header.height, header.width)
 
     # -- frames -----------------------------------------------------------------------
 
@@ -384,31 +394,62 @@ class Stack:
             raise InputError(f"{where}: frames[{i}].image: {frame.image!r} is not a file")
         return path
 
+    def header(self, index: int) -> ImageHeader:
+        """The header of frame ``index``, checked against the pixel limit and against
+        the first frame read (same size, same bit depth), before anything is decoded."""
+        header = self._headers.get(index)
+        if header is not None:
+            return header
+        path = self._paths[index]
+        try:
+            header = read_header(path)
+            check_header(path, header, max_pixels=self.max_image_pixels)
+        except InputError as exc:
+            raise InputError(f"{exc} (frames[{index}] of {self.path})") from None
+        if self._first is None:
+            self._first = (index, header)
+        else:
+            k, first = self._first
+            size, first_size = (header.width, header.height), (first.width, first.height)
+            if size != first_size:
+                raise InputError(
+                    f"{path}: frames[{index}] is {size[0]} x {size[1]} px but frames[{k}] "
+                    f"is {first_size[0]} x {first_size[1]} px; expected every frame of "
+                    f"{self.path} to have the same size"
+                )
+            if header.depth_class != first.depth_class:
+                raise InputError(
+                    f"{path}: frames[{index}] is {header.depth_class}-bit but frames[{k}] "
+                    f"is {first.depth_class}-bit; expected every frame of {self.path} to "
+                    "have the same bit depth"
+                )
+        self._headers[index] = header
+        return header
+
     def image(self, index: int) -> np.ndarray:
         """The decoded frame ``index`` (read-only; cached)."""
         cached = self._cache.get(index)
         if cached is not None:
             return cached
+        header = self.header(index)
         try:
-            image = read_image(self._paths[index])
+            image = read_image(self._paths[index], max_pixels=self.max_image_pixels, header=header)
         except InputError as exc:
             raise InputError(f"{exc} (frames[{index}] of {self.path})") from None
         self.decodes += 1
-        shape = (int(image.shape[0]), int(image.shape[1]))
-        if self._shape is None:
-            self._shape, self._shape_from, self._dtype = shape, index, image.dtype
-        elif shape != self._shape:
-            raise InputError(
-                f"{self._paths[index]}: frames[{index}] is {shape[1]} x {shape[0]} px but "
-                f"frames[{self._shape_from}] is {self._shape[1]} x {self._shape[0]} px; "
-                f"expected every frame of {self.path} to have the same size"
-            )
         image.setflags(write=False)
         self._cache.put(index, image)
         return image
 
+    def check_headers(self) -> None:
+        """Read every frame's header (nothing is decoded): every file a PNG, TIFF or
+        JPEG within the pixel limit, all of one size and bit depth."""
+        for i in range(len(self.frames)):
+            self.header(i)
+
     def verify(self) -> None:
-        """Decode every frame once: every image readable and of one size."""
+        """Decode every frame once: every image readable and of one size and depth."""
+        self.check_headers()
         for i in range(len(self.frames)):
             self.image(i)
 
@@ -425,6 +466,8 @@ class Stack:
     def _tolerance(self, zs: list[float], k: int) -> float:
         if self.spec.z_tolerance_mm is not None:
             return self.spec.z_tolerance_mm
+        if self.strict:
+            return STRICT_TOLERANCE_MM
         if len(zs) == 1:
             return SINGLE_Z_TOLERANCE_MM
         gaps = []
@@ -463,13 +506,32 @@ class Stack:
 
     def render(self, state: LightState, z_mm: float) -> np.ndarray:
         """The image under ``state`` at ``z_mm`` (DESIGN.md replay rules 1-3)."""
+        return self.answer(state, z_mm)[0]
+
+    def answer(self, state: LightState, z_mm: float) -> tuple[np.ndarray, Answer]:
+        """The image under ``state`` at ``z_mm`` and how it was answered.
+
+        Raises :class:`ReplayError` naming the state, the z and what the stack holds
+        when neither a frame of the state nor superposition answers within the
+        tolerance (under :attr:`strict`, ``z_tolerance_mm`` or else 0.001 mm).
+        """
         index = self.lookup(state, z_mm)
         if index is not None:
-            return self.image(index)
+            dz = abs(self.frames[index].z_mm - z_mm)
+            kind: Literal["exact", "nearest"] = "exact" if dz <= EXACT_Z_MM else "nearest"
+            return self.image(index), Answer(kind, dz, (index,))
         plan = self.superposition_plan(state, z_mm)
         if plan is not None:
-            return self.superpose(plan)
+            dz = max(abs(self.frames[i].z_mm - z_mm) for i, _ in plan)
+            return self.superpose(plan), Answer("superposed", dz, tuple(i for i, _ in plan))
         raise ReplayError(self._miss_message(state, z_mm))
+
+    def _tolerance_origin(self) -> str:
+        if self.spec.z_tolerance_mm is not None:
+            return "the stack's z_tolerance_mm"
+        if self.strict:
+            return "--strict, the stack gives no z_tolerance_mm"
+        return "half the z spacing"
 
     def superpose(self, plan: list[tuple[int, float]]) -> np.ndarray:
         """``black + sum gain_i * (B_i - black)``, clipped to [0, saturation]."""
@@ -486,13 +548,15 @@ class Stack:
         return np.rint(acc).astype(first.dtype)
 
     def _miss_message(self, state: LightState, z_mm: float) -> str:
-        head = f"{self.path}: no frame for {state.describe()} at z = {z_mm:g} mm"
+        strict = "--strict: " if self.strict else ""
+        head = f"{self.path}: {strict}no frame for {state.describe()} at z = {z_mm:g} mm"
         zs = self.z_values(state)
         if zs:
             k = self._nearest(zs, z_mm)
             head += (
-                f" (the nearest recorded z of that state is {zs[k]:g} mm, tolerance "
-                f"{self._tolerance(zs, k):g} mm)"
+                f" (the nearest recorded z of that state is {zs[k]:g} mm, "
+                f"{abs(zs[k] - z_mm):.4g} mm away; tolerance {self._tolerance(zs, k):g} mm: "
+                f"{self._tolerance_origin()})"
             )
         missing = [
             source
@@ -521,11 +585,21 @@ def _z_summary(zs: list[float]) -> str:
     return f"{len(zs)} z from {zs[0]:g} to {zs[-1]:g} mm"
 
 
-def open_stack(path: str | Path, *, cache_bytes: int = DEFAULT_CACHE_BYTES) -> Stack:
+def open_stack(
+    path: str | Path,
+    *,
+    cache_bytes: int = DEFAULT_CACHE_BYTES,
+    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS,
+    strict: bool = False,
+) -> Stack:
     """Open a stack directory (or its ``stack.yaml``) for replay.
 
     Every image path is checked (relative, inside the directory, existing) and every
-    (light state, z) must be unique; images are decoded only when asked for.
+    (light state, z) must be unique; images are decoded only when asked for, each after
+    its header is checked (at most ``max_image_pixels``; the size and bit depth of the
+    first frame read). With ``strict``, a grab is answered only within the stack's
+    ``z_tolerance_mm`` (0.001 mm when it gives none) of a recorded frame of its light
+    state, or of the single-source frames that superpose it.
 
     Raises
     ------
@@ -550,7 +624,14 @@ def open_stack(path: str | Path, *, cache_bytes: int = DEFAULT_CACHE_BYTES) -> S
             f"{doc.data.get('format')!r}; expected {FORMAT!r}"
         )
     spec = validate(doc, StackSpec)
-    return Stack(directory, spec, doc, cache_bytes=cache_bytes)
+    return Stack(
+        directory,
+        spec,
+        doc,
+        cache_bytes=cache_bytes,
+        max_image_pixels=max_image_pixels,
+        strict=strict,
+    )
 
 
 # -- writing --------------------------------------------------------------------------

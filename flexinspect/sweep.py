@@ -178,12 +178,23 @@ def focus_stack(
     fine_step_mm: float | None = None,
     max_acquisitions: int | None = None,
 ) -> af.FocusResult:
-    """Run an autofocus search on a replayed stack and return its result."""
+    """Run an autofocus search on a replayed stack and return its result.
+
+    A stack with frames at one z only has no focus to search: :class:`InputError`
+    (its focus curve, one point, is :func:`focus_curve`'s).
+    """
     _measure(measure)
     search = search or af.DEFAULT_SEARCH
     if search not in af.SEARCHES:
         raise InputError(
             f"--search: unknown search {search!r}; expected one of: {', '.join(af.SEARCHES)}"
+        )
+    single = stack.single_z_mm
+    if single is not None:
+        raise InputError(
+            f"{stack.path}: the stack has frames at one z only (z = {single:g} mm): there "
+            "is no focus to search; expected frames at two z or more (flexinspect curve "
+            "gives the focus measure at that z)"
         )
     station = replay_station(stack)
     lights = lights if lights is not None else default_lights(stack)

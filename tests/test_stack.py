@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from flexinspect.errors import InputError, ReplayError, TravelError
 from flexinspect.stack import (
     FORMAT,
+    Answer,
     StackWriter,
     open_stack,
     read_image,
@@ -20,6 +21,7 @@ from flexinspect.stack import (
     write_image,
     write_stack,
 )
+from flexinspect.station.base import ReplayCounts, fixed_z_mm
 from flexinspect.station.lightstate import LightState
 from flexinspect.station.replay import replay_station
 
@@ -61,7 +63,7 @@ def test_exact_state_nearest_z_within_half_spacing(tmp_path: Path) -> None:
     assert stack.render(ALL_ON, 1.2)[0, 0] == 20
     assert stack.render(ALL_ON, 1.3)[0, 0] == 30
     assert stack.render(ALL_ON, 2.2)[0, 0] == 40  # within half a step beyond the end
-    msg = "nearest recorded z of that state is 2 mm, tolerance 0.25 mm"
+    msg = r"nearest recorded z of that state is 2 mm, 0.3 mm away; tolerance 0.25 mm: half"
     with pytest.raises(ReplayError, match=msg):
         stack.render(ALL_ON, 2.3)
 
@@ -224,7 +226,9 @@ def test_undecodable_image(tmp_path: Path) -> None:
     d = make_stack(tmp_path, [{"image": "frames/bad.png", "z_mm": 0.0}])
     (d / "frames" / "bad.png").write_bytes(b"not a png")
     stack = open_stack(d)
-    with pytest.raises(InputError, match=r"bad.png: cannot decode the image .*frames\[0\] of"):
+    with pytest.raises(
+        InputError, match=r"bad.png: not a PNG, TIFF or JPEG file; .*frames\[0\] of"
+    ):
         stack.render(ALL_ON, 0.0)
 
 
@@ -361,3 +365,131 @@ def test_replay_stage_starts_at_start_z(tmp_path: Path) -> None:
     assert station.stage.z_mm == 2.0
     with pytest.raises(InputError, match="start_z_mm: 7 mm is outside the recorded z range"):
         replay_station(make_stack(tmp_path, frames, start_z_mm=7.0))
+
+
+# -- headers before decoding ----------------------------------------------------------
+
+
+def test_frames_of_mixed_bit_depth_are_refused_naming_the_file(tmp_path: Path) -> None:
+    d = make_stack(
+        tmp_path,
+        [{"image": img(1), "z_mm": 0.0}, {"image": img(1, dtype=np.uint16), "z_mm": 1.0}],
+    )
+    stack = open_stack(d)
+    assert stack.render(ALL_ON, 0.0).dtype == np.uint8
+    with pytest.raises(InputError) as err:
+        stack.render(ALL_ON, 1.0)
+    assert str(err.value) == (
+        f"{d / 'frames' / '0001.png'}: frames[1] is 16-bit but frames[0] is 8-bit; expected "
+        f"every frame of {d / 'stack.yaml'} to have the same bit depth"
+    )
+    assert stack.decodes == 1  # frame 1 was refused from its header
+    with pytest.raises(InputError, match=r"frames\[1\] is 16-bit but frames\[0\] is 8-bit"):
+        open_stack(d).check_headers()  # reads the headers only
+
+
+def test_a_bad_frame_is_refused_when_the_replay_station_opens(tmp_path: Path) -> None:
+    d = make_stack(
+        tmp_path,
+        [{"image": img(1), "z_mm": 0.0}, {"image": img(1, (8, 12)), "z_mm": 1.0}],
+    )
+    with pytest.raises(InputError, match=r"frames\[1\] is 12 x 8 px but frames\[0\] is 10 x 8"):
+        replay_station(d)
+
+
+def test_the_pixel_limit_of_a_stack(tmp_path: Path) -> None:
+    d = make_stack(tmp_path, [{"image": img(1, (30, 40)), "z_mm": 0.0}])
+    assert open_stack(d, max_image_pixels=1200).render(ALL_ON, 0.0).shape == (30, 40)
+    with pytest.raises(InputError, match=r"0001?.png: the PNG header declares 40 x 30 px"):
+        open_stack(d, max_image_pixels=1000).render(ALL_ON, 0.0)
+
+
+def test_a_colour_frame_among_gray_ones_is_converted(tmp_path: Path) -> None:
+    d = make_stack(tmp_path, [{"image": img(7), "z_mm": 0.0}, {"image": "frames/c.jpg", "z_mm": 1}])
+    cv2.imwrite(str(d / "frames" / "c.jpg"), np.full((8, 10, 3), 200, np.uint8))
+    stack = open_stack(d)
+    stack.verify()
+    assert stack.render(ALL_ON, 1.0).shape == (8, 10)
+
+
+# -- one z ----------------------------------------------------------------------------
+
+
+def test_a_stack_at_one_z_replays_on_a_stage_that_cannot_move(tmp_path: Path) -> None:
+    frames = [{"image": img(3), "z_mm": 0.3, "lights": BACK}, {"image": img(4), "z_mm": 0.3}]
+    d = make_stack(tmp_path, frames, travel_mm=[-2.0, 8.0], start_z_mm=1.0)
+    stack = open_stack(d)
+    assert stack.single_z_mm == 0.3
+    station = replay_station(stack)
+    assert station.stage.travel_mm == (0.3, 0.3)
+    assert station.stage.z_mm == 0.3
+    assert fixed_z_mm(station.stage) == 0.3
+    station.lights.apply(ALL_ON)
+    assert station.camera.grab()[0, 0] == 4
+    assert station.stage.move_z(0.3) == 0.3
+    with pytest.raises(TravelError, match="the travel is 0.3 .. 0.3 mm"):
+        station.stage.move_z(0.5)
+    two = make_stack(tmp_path, [{"image": img(1), "z_mm": 0.0}, {"image": img(2), "z_mm": 1.0}])
+    assert fixed_z_mm(replay_station(two).stage) is None
+
+
+# -- how grabs are answered; --strict -------------------------------------------------
+
+
+def test_replay_counts_exact_nearest_and_superposed(tmp_path: Path) -> None:
+    frames = [{"image": img(10 * i), "z_mm": 0.5 * i} for i in range(3)]
+    frames += [
+        {"image": img(5), "z_mm": 2.0, "lights": LightState(leds=(100,))},
+        {"image": img(6), "z_mm": 2.0, "lights": LightState(leds=(0, 100))},
+    ]
+    station = replay_station(make_stack(tmp_path, frames, travel_mm=[0.0, 2.0]))
+    assert station.replay_counts is not None
+    before = station.replay_counts()
+    station.lights.apply(ALL_ON)
+    for z in (0.0, 0.5, 0.6, 0.9):
+        station.stage.move_z(z)
+        station.camera.grab()
+    station.lights.apply(LightState(leds=(100, 100)))
+    station.stage.move_z(2.0)
+    assert station.camera.grab()[0, 0] == 11
+    counts = station.replay_counts() - before
+    assert counts == ReplayCounts(exact=2, nearest=2, superposed=1)
+    assert counts.total == 5
+
+
+def test_strict_refuses_a_z_between_frames_naming_the_z_and_the_state(tmp_path: Path) -> None:
+    frames = [{"image": img(10 * i), "z_mm": 0.5 * i} for i in range(3)]
+    d = make_stack(tmp_path, frames)
+    assert open_stack(d).render(ALL_ON, 0.6)[0, 0] == 10  # lenient: the nearest frame
+    stack = open_stack(d, strict=True)
+    assert stack.render(ALL_ON, 0.5005)[0, 0] == 10  # within 0.001 mm
+    with pytest.raises(ReplayError) as err:
+        stack.render(ALL_ON, 0.6)
+    assert str(err.value).startswith(
+        f"{d / 'stack.yaml'}: --strict: no frame for leds=[100,100,100] at z = 0.6 mm (the "
+        "nearest recorded z of that state is 0.5 mm, 0.1 mm away; tolerance 0.001 mm: "
+        "--strict, the stack gives no z_tolerance_mm)"
+    )
+
+
+def test_strict_keeps_the_stacks_own_tolerance(tmp_path: Path) -> None:
+    frames = [{"image": img(10 * i), "z_mm": 0.5 * i} for i in range(3)]
+    stack = open_stack(make_stack(tmp_path, frames, z_tolerance_mm=0.02), strict=True)
+    assert stack.answer(ALL_ON, 0.51)[1].kind == "nearest"
+    with pytest.raises(ReplayError, match="0.03 mm away; tolerance 0.02 mm: the stack's z_tol"):
+        stack.render(ALL_ON, 0.53)
+
+
+def test_strict_superposition_needs_single_sources_at_that_z(tmp_path: Path) -> None:
+    layer = [LightState(leds=(100,)), LightState(leds=(0, 100)), LightState(leds=(0, 0, 100))]
+    frames = [{"image": img(10 + k), "z_mm": 1.0, "lights": s} for k, s in enumerate(layer)]
+    frames.append({"image": img(1), "z_mm": 0.0})
+    frames.append({"image": img(2), "z_mm": 3.0})
+    d = make_stack(tmp_path, frames)
+    stack = open_stack(d, strict=True)
+    image, answer = stack.answer(ALL_ON, 1.0)  # all layers at z = 1 by superposition
+    assert (answer.kind, answer.dz_mm, int(image[0, 0])) == ("superposed", 0.0, 33)
+    with pytest.raises(ReplayError, match="superposition lacks single-source frames of led1"):
+        stack.render(ALL_ON, 1.01)
+    # lenient: the frame of that state recorded 1.01 mm away, within half the spacing
+    assert open_stack(d).answer(ALL_ON, 1.01)[1] == Answer("nearest", 1.01, (3,))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -175,9 +176,42 @@ def where_station_is(lights: Any, stage: Any, *, read_back: bool) -> tuple[Light
     return lights.state, stage.z_mm
 
 
+def fixed_z_mm(stage: Stage) -> float | None:
+    """The z of a stage that cannot move (travel ``[z, z]``: the replay of a stack with
+    frames at one z only), else None: there is no focus to search."""
+    lo, hi = stage.travel_mm
+    return float(lo) if hi - lo <= _Z_EPS else None
+
+
+@dataclass(frozen=True)
+class ReplayCounts:
+    """How a replayed stack answered the grabs so far (see ``flexinspect.stack``):
+    a frame of the light state at that z, at the nearest z within the tolerance, or
+    composed by superposition. Subtract two readings for the grabs in between."""
+
+    exact: int = 0
+    nearest: int = 0
+    superposed: int = 0
+
+    @property
+    def total(self) -> int:
+        return self.exact + self.nearest + self.superposed
+
+    def __sub__(self, other: ReplayCounts) -> ReplayCounts:
+        return ReplayCounts(
+            self.exact - other.exact,
+            self.nearest - other.nearest,
+            self.superposed - other.superposed,
+        )
+
+
 @dataclass
 class Station:
-    """Lights, stage and camera of one station, plus what is known of its optics."""
+    """Lights, stage and camera of one station, plus what is known of its optics.
+
+    ``replay_counts``, on a station whose camera answers from a recorded stack, reads
+    how the stack answered the grabs so far (:class:`ReplayCounts`).
+    """
 
     lights: Lights
     stage: Stage
@@ -186,6 +220,7 @@ class Station:
     name: str = "station"
     saturation: float = 255.0
     meta: dict[str, object] = field(default_factory=dict)
+    replay_counts: Callable[[], ReplayCounts] | None = None
 
     def close(self) -> None:
         """Release the backends (best effort: never raises)."""

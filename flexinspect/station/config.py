@@ -37,6 +37,7 @@ from pydantic import (
     model_validator,
 )
 
+from flexinspect.images import DEFAULT_MAX_IMAGE_PIXELS, MAX_IMAGE_PIXELS_LIMIT
 from flexinspect.yamlio import YamlDocument, load_model
 
 Table = Literal["coil", "discrete_input", "holding_register", "input_register"]
@@ -392,6 +393,18 @@ class CameraConfig(_Strict):
         return "opencv"
 
 
+class Limits(_Strict):
+    """Limits on what the station reads."""
+
+    max_image_pixels: int = Field(
+        DEFAULT_MAX_IMAGE_PIXELS,
+        ge=1,
+        le=MAX_IMAGE_PIXELS_LIMIT,
+        description="Largest image (width x height) decoded from a file, checked from its "
+        "header before decoding.",
+    )
+
+
 class StationConfig(_Strict):
     """A station file: the Modbus device, the camera, the optics."""
 
@@ -406,6 +419,7 @@ class StationConfig(_Strict):
         None, description="Largest DN of the camera; default from the stack, scene or bit depth."
     )
     name: str | None = Field(None, description="Name of the station, for reports.")
+    limits: Limits = Field(default_factory=Limits)
 
     @model_validator(mode="after")
     def _opencv(self) -> StationConfig:

@@ -674,7 +674,9 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
     if cam.replay is not None:
         from flexinspect.stack import open_stack
 
-        stack = open_stack(_resolve(config_dir, cam.replay))
+        stack = open_stack(
+            _resolve(config_dir, cam.replay), max_image_pixels=config.limits.max_image_pixels
+        )
         travel = travel or stack.z_range
         pixel_size = pixel_size or stack.pixel_size_mm
         saturation = saturation or stack.saturation

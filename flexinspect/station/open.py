@@ -16,11 +16,11 @@ def open_simulated(scene: str | Path) -> Station:
     return SimulatedStation.from_scene(scene)
 
 
-def open_replay(stack: str | Path) -> Station:
-    """A station that replays a recorded stack."""
+def open_replay(stack: str | Path, *, strict: bool = False) -> Station:
+    """A station that replays a recorded stack (``strict``: see ``open_stack``)."""
     from flexinspect.station.replay import replay_station
 
-    return replay_station(stack)
+    return replay_station(stack, strict=strict)
 
 
 def open_station_file(path: str | Path) -> Station:

@@ -5,7 +5,10 @@ Lights and stage keep their state in memory. The stage's travel is the stack's
 :class:`~flexinspect.errors.TravelError`, never a clamp);
 it starts at ``start_z_mm`` when the stack gives one, else at the first frame's z. The
 camera answers ``grab()`` from the stack for the current light state and z (see
-:mod:`flexinspect.stack`).
+:mod:`flexinspect.stack`) and counts how each grab was answered (exact, nearest,
+superposed: :class:`~flexinspect.station.base.ReplayCounts`, read through
+``Station.replay_counts``). A stack with frames at one z only replays on a stage whose
+travel is ``[z, z]``: it cannot move, and there is no focus to search.
 """
 
 from __future__ import annotations
@@ -17,7 +20,13 @@ import numpy as np
 
 from flexinspect.errors import InputError
 from flexinspect.stack import Stack, open_stack
-from flexinspect.station.base import MemoryLights, MemoryStage, Station, where_station_is
+from flexinspect.station.base import (
+    MemoryLights,
+    MemoryStage,
+    ReplayCounts,
+    Station,
+    where_station_is,
+)
 
 DEFAULT_LAYERS = 3
 
@@ -50,18 +59,30 @@ class ReplayCamera:
         self.stage = stage
         self.read_back = read_back
         self.grabs = 0
+        self._answers = {"exact": 0, "nearest": 0, "superposed": 0}
 
     def grab(self) -> np.ndarray:
         state, z = where_station_is(self.lights, self.stage, read_back=self.read_back)
-        image = self.stack.render(state, z)
+        image, answer = self.stack.answer(state, z)
         self.grabs += 1
+        self._answers[answer.kind] += 1
         return image
 
+    def counts(self) -> ReplayCounts:
+        """How the grabs so far were answered."""
+        return ReplayCounts(**self._answers)
 
-def replay_station(stack: Stack | str | Path) -> Station:
-    """A :class:`Station` that replays ``stack`` (a :class:`Stack` or its path)."""
+
+def replay_station(stack: Stack | str | Path, *, strict: bool | None = None) -> Station:
+    """A :class:`Station` that replays ``stack`` (a :class:`Stack` or its path).
+
+    ``strict`` (when given) sets the stack's strictness (:func:`open_stack`).
+    """
     if not isinstance(stack, Stack):
-        stack = open_stack(stack)
+        stack = open_stack(stack, strict=bool(strict))
+    elif strict is not None:
+        stack.strict = strict
+    stack.check_headers()  # a bad frame is refused before the run starts, not in it
     lights = ReplayLights(max(DEFAULT_LAYERS, stack.n_layers))
     lo, hi = stack.travel_mm
     if not lo <= stack.start_z_mm <= hi:
@@ -80,4 +101,5 @@ def replay_station(stack: Stack | str | Path) -> Station:
         name=f"replay:{stack.directory}",
         saturation=stack.saturation,
         meta={"stack": str(stack.directory)},
+        replay_counts=camera.counts,
     )
