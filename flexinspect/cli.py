@@ -42,9 +42,10 @@ class OnceCommand(click.Command):
         for param, times in seen.items():
             if times > 1:
                 name = max(param.opts, key=len)
+                given = "twice" if times == 2 else f"{times} times"
                 raise InputError(
-                    f"{name}: given {times} times; expected it once (a second {name} "
-                    "would silently replace the first)"
+                    f"{name}: given {given}; expected it once (a second {name} would "
+                    "silently replace the first)"
                 )
         return super().parse_args(ctx, args)
 

@@ -260,3 +260,68 @@ def test_colour_and_16_bit_frames_are_read(tmp_path: Path) -> None:
     gray = read_image(tmp_path / "c16.png")
     assert gray.dtype == np.uint16 and gray.shape == (8, 8)
     assert abs(int(gray[0, 0]) - round(0.299 * 40000)) <= 1
+
+
+# -- the station file's limit ---------------------------------------------------------
+
+
+def test_a_station_file_raises_the_pixel_limit_for_its_replay_stack(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import flexinspect.stack
+    from flexinspect.station.config import load_station
+    from flexinspect.station.modbus import modbus_station
+
+    path = tmp_path / "station.yaml"
+    path.write_text(
+        "modbus: {host: 127.0.0.1, port: 1, map: default}\n"
+        "camera: {replay: stack}\n"
+        "limits: {max_image_pixels: 100000000}\n"
+    )
+    config, _ = load_station(path)
+    assert config.limits.max_image_pixels == 100_000_000
+    seen: dict[str, object] = {}
+
+    class Opened(Exception):
+        pass
+
+    def fake_open_stack(where: Path, **options: object) -> None:
+        seen.update(options, path=where)
+        raise Opened
+
+    monkeypatch.setattr(flexinspect.stack, "open_stack", fake_open_stack)
+    with pytest.raises(Opened):
+        modbus_station(config, tmp_path)
+    assert seen == {"path": tmp_path / "stack", "max_image_pixels": 100_000_000}
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("0", "limits.max_image_pixels: Input should be greater than or equal to 1 (got 0)"),
+        ("2000000000", "limits.max_image_pixels: Input should be less than or equal to "),
+    ],
+)
+def test_the_station_limit_is_bounded(tmp_path: Path, value: str, message: str) -> None:
+    from flexinspect.station.config import load_station
+
+    path = tmp_path / "station.yaml"
+    path.write_text(
+        "modbus: {host: 127.0.0.1, port: 1, map: default}\n"
+        "camera: {replay: stack}\n"
+        f"limits: {{max_image_pixels: {value}}}\n"
+    )
+    with pytest.raises(InputError) as err:
+        load_station(path)
+    assert f"{path}:3:" in str(err.value)
+    assert message in str(err.value)
+    assert load_station_default_limit() == DEFAULT_MAX_IMAGE_PIXELS
+
+
+def load_station_default_limit() -> int:
+    from flexinspect.station.config import StationConfig
+
+    config = StationConfig.model_validate(
+        {"modbus": {"map": "default"}, "camera": {"replay": "stack"}}
+    )
+    return config.limits.max_image_pixels

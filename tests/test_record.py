@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -10,9 +14,10 @@ from click.testing import CliRunner
 
 from flexinspect.cli import main
 from flexinspect.errors import ReplayError
-from flexinspect.record import basis_states
-from flexinspect.report import Report
-from flexinspect.stack import open_stack
+from flexinspect.record import basis_states, recipe_drift, recorded_tolerance_mm
+from flexinspect.report import ReplayReport, Report
+from flexinspect.stack import EXACT_Z_MM, open_stack
+from flexinspect.station.base import MemoryStage
 from flexinspect.station.lightstate import LightState
 from tests.conftest import FIXTURES, ROOT
 
@@ -70,3 +75,80 @@ def test_basis_frames_let_replay_compose_other_states(recorded: tuple[Path, Repo
     assert image.shape == stack.shape and image.dtype == np.uint8
     with pytest.raises(ReplayError):
         stack.render(half, 7.5)  # no single-source frame near there
+
+
+def test_the_recording_keeps_the_stage_resolution_as_its_tolerance(
+    recorded: tuple[Path, Report],
+) -> None:
+    stack = open_stack(recorded[0])
+    assert stack.spec.z_tolerance_mm == EXACT_Z_MM  # the simulated stage lands exactly
+
+
+@pytest.mark.parametrize(
+    ("stage", "expected"),
+    [
+        (MemoryStage((0.0, 5.0), 0.0, resolution_mm=0.005), 0.005),
+        (MemoryStage((0.0, 5.0), 0.0), EXACT_Z_MM),
+        (SimpleNamespace(z_mm=0.0, travel_mm=(0.0, 5.0)), None),  # says nothing
+    ],
+)
+def test_recorded_tolerance(stage: Any, expected: float | None) -> None:
+    assert recorded_tolerance_mm(stage) == expected
+
+
+def test_a_replay_counts_how_each_chip_was_answered(
+    recorded: tuple[Path, Report], tmp_path: Path
+) -> None:
+    stack, _ = recorded
+    out = tmp_path / "replay.json"
+    result = CliRunner().invoke(
+        main,
+        ["run", *RECIPES, "--replay", str(stack), "--out", str(out), "--quiet", "--strict"],
+    )
+    assert result.exit_code == 1, result.stderr
+    assert result.stderr == ""  # same recipes: no warning
+    replay = Report.model_validate_json(out.read_text())
+    assert replay.warnings == []
+    for chip in replay.chips:
+        assert chip.replay is not None
+        # the same moves as the recording: every grab answered by its own frame
+        assert chip.replay == ReplayReport(exact=chip.acquisitions)
+
+
+def test_a_replay_warns_when_a_recipe_differs_from_the_recorded_one(
+    recorded: tuple[Path, Report], tmp_path: Path
+) -> None:
+    stack, live = recorded
+    changed = tmp_path / "soic-8.yaml"
+    original = ROOT / "recipes" / "soic-8.yaml"
+    changed.write_text(original.read_text() + "# tuned by hand\n")
+    recipes = [r if not r.endswith("soic-8.yaml") else str(changed) for r in RECIPES]
+    out = tmp_path / "replay.json"
+    result = CliRunner().invoke(
+        main, ["run", *recipes, "--replay", str(stack), "--out", str(out), "--quiet"]
+    )
+    assert result.exit_code == 1, result.stderr
+    recorded_sha = next(r.sha256 for r in live.recipes if r.family == "soic-8")
+    new_sha = hashlib.sha256(changed.read_bytes()).hexdigest()
+    line = (
+        f"{changed}: recipe soic-8 (sha256 {new_sha[:12]}) differs from the one the stack was "
+        f"recorded with ({original}, sha256 {recorded_sha[:12]}, in {stack / 'report.json'}); "
+        "the replay need not reproduce the recording"
+    )
+    assert result.stderr == f"flexinspect: warning: {line}\n"
+    assert Report.model_validate_json(out.read_text()).warnings == [line]
+
+
+def test_recipe_drift_without_or_with_a_broken_report(tmp_path: Path) -> None:
+    recipe = SimpleNamespace(family="soic-8", path=Path("r/soic-8.yaml"), sha256="ab" * 32)
+    assert recipe_drift(tmp_path, [recipe]) == []  # a simulated stack: nothing recorded
+    (tmp_path / "report.json").write_text("{not json")
+    (warning,) = recipe_drift(tmp_path, [recipe])
+    assert warning.startswith(f"{tmp_path / 'report.json'}: cannot read the recipes the stack")
+    (tmp_path / "report.json").write_text(
+        json.dumps({"recipes": [{"family": "chip-1206", "path": "x", "sha256": "cd" * 32}]})
+    )
+    assert recipe_drift(tmp_path, [recipe]) == [
+        f"r/soic-8.yaml: recipe soic-8 was not used by the recording ({tmp_path / 'report.json'}"
+        " lists chip-1206); the replay may answer what the recording never grabbed"
+    ]
