@@ -59,7 +59,8 @@ _TIFF_TYPES.update({13: 4, 16: 8, 17: 8, 18: 8})
 _TIFF_UNSIGNED = {1: "B", 3: "H", 4: "I", 16: "Q", 13: "I", 18: "Q"}
 _TIFF_SAMPLE_FORMATS = {1: "uint", 2: "int", 3: "float", 4: "void"}
 _TIFF_MAX_ENTRIES = 4096
-_JPEG_DECODER_TROUBLE = ("corrupt jpeg data", "premature end of jpeg file", "invalid")
+# libjpeg's warnings after which it still returns a picture, partly grey
+_JPEG_DECODER_TROUBLE = ("corrupt jpeg data", "premature end of jpeg file")
 
 
 @dataclass(frozen=True)

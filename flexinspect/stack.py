@@ -20,7 +20,16 @@ extension of DESIGN.md: a stack recorded with ``--basis`` answers at the focused
 superposition even for states recorded elsewhere); the error then names both.
 
 Frames are decoded lazily and kept in a cache bounded in bytes, so a stack larger than
-memory can be replayed.
+memory can be replayed. Before a frame is decoded its header is read
+(:mod:`flexinspect.images`): more pixels than the limit (64 megapixels unless a station
+file raises it), or a size or bit depth other than the first frame's, is an
+:class:`~flexinspect.errors.InputError` naming the file.
+
+Each answer says how it was made (:class:`Answer`: ``exact``, ``nearest`` or
+``superposed``). A stack opened ``strict`` answers only within ``z_tolerance_mm`` (0.001
+mm when the stack gives none) of a frame of the state or of the single-source frames
+that superpose it, never from a neighbouring z of a sweep. A stack whose frames are all
+at one z replays on a stage whose travel is ``[z, z]``.
 """
 
 from __future__ import annotations

@@ -156,4 +156,11 @@ def test_schema_documents_the_map_choices() -> None:
     json.dumps(schema)
     choices = schema["$defs"]["ModbusConfig"]["properties"]["map"]["anyOf"]
     assert {"enum": ["default"]} in choices
-    assert set(schema["properties"]) == {"modbus", "camera", "pixel_size_mm", "saturation", "name"}
+    assert set(schema["properties"]) == {
+        "modbus",
+        "camera",
+        "pixel_size_mm",
+        "saturation",
+        "name",
+        "limits",
+    }

@@ -493,3 +493,37 @@ def test_strict_superposition_needs_single_sources_at_that_z(tmp_path: Path) -> 
         stack.render(ALL_ON, 1.01)
     # lenient: the frame of that state recorded 1.01 mm away, within half the spacing
     assert open_stack(d).answer(ALL_ON, 1.01)[1] == Answer("nearest", 1.01, (3,))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    zs=st.lists(
+        st.floats(-5, 5, allow_nan=False).map(lambda z: round(z, 3)),
+        min_size=1,
+        max_size=6,
+        unique=True,
+    ),
+    asks=st.lists(st.floats(-6, 6, allow_nan=False), min_size=1, max_size=8),
+    tolerance=st.none() | st.floats(0.001, 1.0),
+)
+def test_strict_answers_only_near_a_frame_and_as_lenient_does(
+    tmp_path_factory: pytest.TempPathFactory,
+    zs: list[float],
+    asks: list[float],
+    tolerance: float | None,
+) -> None:
+    frames = [{"image": img(i), "z_mm": z} for i, z in enumerate(zs)]
+    header = {} if tolerance is None else {"z_tolerance_mm": tolerance}
+    d = make_stack(tmp_path_factory.mktemp("s"), frames, **header)
+    strict, lenient = open_stack(d, strict=True), open_stack(d)
+    limit = tolerance if tolerance is not None else 0.001
+    for z in asks + zs:
+        try:
+            image, answer = strict.answer(ALL_ON, z)
+        except ReplayError as exc:
+            assert str(exc).startswith(f"{d / 'stack.yaml'}: --strict: no frame for ")
+            assert min(abs(f - z) for f in zs) > limit - 1e-9
+            continue
+        assert answer.dz_mm <= limit + 1e-9
+        assert answer.kind == ("exact" if answer.dz_mm <= 1e-6 else "nearest")
+        np.testing.assert_array_equal(image, lenient.render(ALL_ON, z))

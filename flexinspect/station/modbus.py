@@ -764,4 +764,5 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
         name=config.name or f"modbus:{mb.host}:{mb.port}",
         saturation=float(saturation or 255.0),
         meta=meta,
+        replay_counts=camera.counts if stack is not None else None,
     )
