@@ -177,12 +177,14 @@ def run_job(
     record: str | Path | None = None,
     basis: bool = False,
     overwrite: bool = False,
+    warnings: Sequence[str] = (),
 ) -> JobResult:
     """Run the procedure and write the report to ``out`` (``-``: standard output).
 
     With ``record``, every frame grabbed is written into a stack there (see
     :mod:`flexinspect.record`); with ``basis`` also one frame per single source at each
-    focused z. The stack is closed (written) however the run ends.
+    focused z. The stack is closed (written) however the run ends. ``warnings`` go into
+    the report's ``warnings``.
 
     Raises the error that stopped the run (after the report is written); otherwise
     returns the report and the exit status it calls for.
@@ -196,6 +198,7 @@ def run_job(
         out, job_inputs(recipes, source), images=images, record=record, overwrite=overwrite
     )
     report = new_report(recipes, source)
+    report.warnings.extend(warnings)
 
     def finish(error: BaseException | None) -> None:
         report.durations_s["total"] = time.perf_counter() - t0
