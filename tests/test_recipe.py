@@ -40,7 +40,9 @@ def test_shipped_recipes_are_valid() -> None:
 
 def test_unknown_key_points_at_it(tmp_path: Path) -> None:
     p = write(tmp_path, GOOD.replace("  coarse_step_mm: 0.8", "  coarse_step: 0.8"))
-    assert errors_of(p) == [f"{p}:19:3: autofocus.coarse_step: unknown key"]
+    assert errors_of(p) == [
+        f"{p}:19:3: autofocus.coarse_step: unknown key (did you mean 'coarse_step_mm'?)"
+    ]
 
 
 def test_non_positive_step(tmp_path: Path) -> None:

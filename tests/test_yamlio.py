@@ -44,7 +44,10 @@ def test_unknown_and_missing_keys(tmp_path: Path) -> None:
     with pytest.raises(DocumentError) as info:
         load_model(p, Outer)
     assert f"{p}:1:1: name: required key is missing" in info.value.messages
-    assert f"{p}:2:3: autofocus.coarse_step: unknown key" in info.value.messages
+    assert (
+        f"{p}:2:3: autofocus.coarse_step: unknown key (did you mean 'coarse_step_mm'?)"
+        in info.value.messages
+    )
 
 
 def test_broken_yaml_names_the_place(tmp_path: Path) -> None:
