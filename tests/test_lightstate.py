@@ -69,9 +69,11 @@ def test_on_off_combinations_are_distinct() -> None:
 def test_parse_errors_say_what_is_wrong() -> None:
     with pytest.raises(ValueError, match="not JSON"):
         LightState.parse("{leds")
-    with pytest.raises(ValueError, match=r"leds\.1: Input should be less than or equal to 100"):
+    with pytest.raises(
+        ValueError, match=r"leds\[1\]: Input should be less than or equal to 100 \(got 200\)"
+    ):
         LightState.parse('{"leds": [100, 200]}')
-    with pytest.raises(ValueError, match="lamp: Extra inputs are not permitted"):
+    with pytest.raises(ValueError, match="^light state: lamp: unknown key$"):
         LightState.parse('{"lamp": 1}')
     with pytest.raises(ValueError, match="must be a mapping"):
         LightState.parse("[1, 2]")

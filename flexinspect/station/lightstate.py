@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from collections.abc import Mapping
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from flexinspect.yamlio import describe_errors, format_loc, non_finite_texts
 
 Percent = Annotated[float, Field(ge=0, le=100)]
 
@@ -78,15 +81,19 @@ class LightState(BaseModel):
 
     @classmethod
     def parse(cls, value: str | Mapping[str, Any] | LightState) -> LightState:
-        """A light state from a JSON/YAML text, a mapping or a light state.
+        """A light state from a JSON text, a mapping or a light state.
 
-        Raises ``ValueError`` with one sentence saying what is wrong.
+        Raises ``ValueError`` with one sentence saying what is wrong and where, e.g.
+        ``light state: leds[1]: expected a finite number (got NaN)`` or ``light state:
+        difusers: unknown key (did you mean 'diffusers'?)``.
         """
         if isinstance(value, LightState):
             return value
         if isinstance(value, str):
             try:
-                value = json.loads(value)
+                # NaN, Infinity and numbers beyond the float range are kept as their
+                # text so that they are refused below, not read as non-finite floats.
+                value = json.loads(value, parse_constant=_NonFinite, parse_float=_float)
             except json.JSONDecodeError as exc:
                 msg = f"light state is not JSON ({exc.msg} at column {exc.colno})"
                 raise ValueError(msg) from None
@@ -95,12 +102,19 @@ class LightState(BaseModel):
                 "light state must be a mapping like "
                 '{"backlight": 0-100, "leds": [..], "diffusers": [..], "projector": 0-100}'
             )
+        data = dict(value)
+        bad = _non_finite(data, ()) or non_finite_texts(cls, data)
+        if bad:
+            loc = bad[0]
+            got = _at(data, loc)
+            raise ValueError(
+                f"light state: {format_loc(loc)}: expected a finite number (got {got})"
+            )
         try:
-            return cls.model_validate(dict(value))
+            return cls.model_validate(data)
         except ValidationError as exc:
-            err = exc.errors()[0]
-            where = ".".join(str(p) for p in err["loc"]) or "light state"
-            raise ValueError(f"light state: {where}: {err['msg']}") from None
+            loc, msg = describe_errors(exc, cls, data)[0]
+            raise ValueError(f"light state: {format_loc(loc) or '(top level)'}: {msg}") from None
 
     @classmethod
     def on_off_combinations(cls, n_layers: int = 3) -> list[LightState]:
@@ -222,6 +236,35 @@ class LightState(BaseModel):
             else:
                 parts.append(f"{key}={value}")
         return " ".join(parts)
+
+
+class _NonFinite(str):
+    """A number of a JSON text that is not finite (``NaN``, ``Infinity``, ``1e999``)."""
+
+
+def _float(text: str) -> float | _NonFinite:
+    x = float(text)
+    return x if math.isfinite(x) else _NonFinite(text)
+
+
+def _non_finite(value: Any, loc: tuple[str | int, ...]) -> list[tuple[str | int, ...]]:
+    """Where a parsed JSON value holds a non-finite number (or a float NaN / inf)."""
+    if isinstance(value, _NonFinite) or (isinstance(value, float) and not math.isfinite(value)):
+        return [loc]
+    out: list[tuple[str | int, ...]] = []
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            out += _non_finite(v, (*loc, k))
+    elif isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            out += _non_finite(v, (*loc, i))
+    return out
+
+
+def _at(value: Any, loc: tuple[str | int, ...]) -> Any:
+    for part in loc:
+        value = value[part]
+    return str(value) if isinstance(value, _NonFinite) else repr(value)
 
 
 def _num(x: float) -> float | int:
