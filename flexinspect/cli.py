@@ -18,6 +18,9 @@ import click
 
 from flexinspect import __version__
 from flexinspect.errors import FlexinspectError
+from flexinspect.params import FINITE, WHOLE, NamedChoice
+from flexinspect.vision.autofocus import DEFAULT_SEARCH, SEARCHES
+from flexinspect.vision.focus import DEFAULT_MEASURE, MEASURES
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_HARDWARE = 0, 1, 2, 3
 
@@ -72,28 +75,65 @@ def _echo_json(data: Any) -> None:
 @click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
 @click.pass_context
 def main(ctx: click.Context, debug: bool) -> None:
-    """flexinspect: recipe-driven inspection of SMD parts (Roh et al. 2002)."""
+    """Inspect SMD parts with recipes, as the vision station of Roh et al. 2002 does."""
     ctx.meta["flexinspect.debug"] = debug
 
 
-@main.command()
-@click.argument("stack", type=click.Path(path_type=str))
-@click.option("--roi", help="Window X,Y,W,H in pixels (column, row, width, height).")
-@click.option("--measure", default=None, help="Focus measure (default sobel_variance).")
-@click.option("--search", default=None, help="Search (default: the benchmark's best).")
-@click.option("--start", "start_mm", type=float, help="Start z in mm (default: stage start).")
-@click.option("--coarse-step", "coarse_mm", type=float, help="Coarse hopping distance, mm.")
-@click.option("--fine-step", "fine_mm", type=float, help="Fine hopping distance, mm.")
-@click.option("--max-acquisitions", type=int, help="Largest number of frames to grab.")
-@click.option(
-    "--lights", "lights_json", help="Light state as JSON, e.g. '{\"leds\":[100,100,100]}'."
+_ROI_HELP = "The window in pixels: column, row, width, height (default: the whole frame)."
+_LIGHTS_HELP = (
+    "The light state as JSON, e.g. '{\"leds\": [100, 100, 100]}' (default: the stack's "
+    "only light state, else every LED layer on)."
 )
+
+
+@main.command()
+@click.argument("stack", metavar="STACK", type=click.Path(path_type=str))
+@click.option("--roi", metavar="X,Y,W,H", help=_ROI_HELP)
+@click.option(
+    "--measure",
+    type=NamedChoice(MEASURES, "focus measure"),
+    default=DEFAULT_MEASURE,
+    show_default=True,
+    help="The focus measure.",
+)
+@click.option(
+    "--search",
+    type=NamedChoice(SEARCHES, "search"),
+    default=DEFAULT_SEARCH,
+    show_default=True,
+    help="The autofocus search (hill_climb is the paper's).",
+)
+@click.option(
+    "--start",
+    "start_mm",
+    type=FINITE,
+    metavar="Z",
+    help="Where the stage starts, in mm (default: the stack's start_z_mm, else its first frame).",
+)
+@click.option(
+    "--coarse-step",
+    "coarse_mm",
+    type=FINITE,
+    metavar="DZ",
+    help="The coarse hopping distance in mm (default: from the recorded z spacing).",
+)
+@click.option(
+    "--fine-step",
+    "fine_mm",
+    type=FINITE,
+    metavar="DZ",
+    help="The fine hopping distance in mm (default: the recorded z spacing).",
+)
+@click.option(
+    "--max-acquisitions", type=WHOLE, metavar="N", help="The largest number of frames to grab."
+)
+@click.option("--lights", "lights_json", metavar="JSON", help=_LIGHTS_HELP)
 @click.option("--json", "as_json", is_flag=True, help="Print the whole result as JSON.")
 def focus(
     stack: str,
     roi: str | None,
-    measure: str | None,
-    search: str | None,
+    measure: str,
+    search: str,
     start_mm: float | None,
     coarse_mm: float | None,
     fine_mm: float | None,
@@ -101,15 +141,17 @@ def focus(
     lights_json: str | None,
     as_json: bool,
 ) -> None:
-    """Autofocus on a recorded STACK (directory with stack.yaml) and print the result."""
+    """Autofocus on a recorded STACK and print the result.
+
+    STACK is a directory with a stack.yaml (or the stack.yaml itself).
+    """
     from flexinspect import sweep
-    from flexinspect.vision.focus import DEFAULT_MEASURE
 
     st = _load_stack(stack)
     result = sweep.focus_stack(
         st,
         window=sweep.parse_roi(roi, st.shape),
-        measure=measure or DEFAULT_MEASURE,
+        measure=measure,
         search=search,
         lights=_lights(lights_json),
         start_mm=start_mm,
@@ -131,12 +173,23 @@ def focus(
 
 
 @main.command()
-@click.argument("stack", type=click.Path(path_type=str))
-@click.option("--roi", help="Window X,Y,W,H in pixels (column, row, width, height).")
-@click.option("--measure", "measures", multiple=True, help="Focus measure (repeatable; 'all').")
-@click.option("--lights", "lights_json", help="Light state as JSON.")
+@click.argument("stack", metavar="STACK", type=click.Path(path_type=str))
+@click.option("--roi", metavar="X,Y,W,H", help=_ROI_HELP)
+@click.option(
+    "--measure",
+    "measures",
+    multiple=True,
+    type=NamedChoice([*MEASURES, "all"], "focus measure"),
+    help=f"A focus measure, or all of them; repeat for several (default: {DEFAULT_MEASURE}).",
+)
+@click.option("--lights", "lights_json", metavar="JSON", help=_LIGHTS_HELP)
 @click.option("--json", "as_json", is_flag=True, help="Print the curves as JSON.")
-@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), help="Write a PNG.")
+@click.option(
+    "--plot",
+    metavar="PNG",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Draw the normalised curves into this PNG file.",
+)
 def curve(
     stack: str,
     roi: str | None,
@@ -145,9 +198,12 @@ def curve(
     as_json: bool,
     plot: Path | None,
 ) -> None:
-    """The exhaustive focus curve of a recorded STACK: each measure at every z."""
+    """Print the focus curve of a recorded STACK at every recorded z.
+
+    Each measure at every z recorded under the light state (or composed by
+    superposition), raw and normalised to its maximum, and the best z.
+    """
     from flexinspect import sweep
-    from flexinspect.vision.focus import DEFAULT_MEASURE, MEASURES
 
     st = _load_stack(stack)
     names = list(measures) or [DEFAULT_MEASURE]
@@ -177,22 +233,44 @@ def curve(
 
 
 @main.command()
-@click.argument("recipes", nargs=-1, required=True, type=click.Path(path_type=str))
-@click.option("--simulate", "scene", help="Run on the simulated station of a SCENE file.")
-@click.option("--replay", "stack", help="Run on a recorded STACK.")
-@click.option("--station", "station", help="Run on the Modbus station of a STATION file.")
+@click.argument(
+    "recipes", metavar="RECIPE...", nargs=-1, required=True, type=click.Path(path_type=str)
+)
+@click.option(
+    "--simulate",
+    "scene",
+    metavar="SCENE",
+    type=click.Path(path_type=str),
+    help="Run on the simulated station of a SCENE file.",
+)
+@click.option(
+    "--replay",
+    "stack",
+    metavar="STACK",
+    type=click.Path(path_type=str),
+    help="Run on a recorded STACK.",
+)
+@click.option(
+    "--station",
+    "station",
+    metavar="STATION",
+    type=click.Path(path_type=str),
+    help="Run on the Modbus station of a STATION file.",
+)
 @click.option(
     "--out",
     required=True,
+    metavar="REPORT",
     type=click.Path(dir_okay=False, path_type=Path),
     help="Where to write the JSON report.",
 )
 @click.option(
     "--images",
+    metavar="DIR",
     type=click.Path(file_okay=False, path_type=Path),
-    help="Write per chip the focused window, an overlay and the focus curve.",
+    help="Write per chip the focused window, an overlay and the focus curve into DIR.",
 )
-@click.option("--quiet", is_flag=True, help="No progress lines on stderr.")
+@click.option("--quiet", is_flag=True, help="Print no progress lines on stderr.")
 @click.pass_context
 def run(
     ctx: click.Context,
@@ -204,7 +282,12 @@ def run(
     images: Path | None,
     quiet: bool,
 ) -> None:
-    """Inspect every part with the RECIPE files (the paper's Fig. 10) and write a report."""
+    """Inspect every part with the RECIPE files and write a report.
+
+    The paper's Fig. 10: segment, autofocus, choose the light state, inspect the leads,
+    on the simulated station of a SCENE, a recorded STACK or the Modbus station of a
+    STATION file (exactly one of them).
+    """
     from flexinspect.job import run_job
 
     source, opener = _source(scene=scene, stack=stack, station=station)
@@ -248,21 +331,44 @@ def _source(
 
 
 @main.command()
-@click.argument("recipes", nargs=-1, required=True, type=click.Path(path_type=str))
-@click.option("--station", "station", help="Record the Modbus station of a STATION file.")
-@click.option("--simulate", "scene", help="Record the simulated station of a SCENE file.")
-@click.option(
-    "--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Stack."
+@click.argument(
+    "recipes", metavar="RECIPE...", nargs=-1, required=True, type=click.Path(path_type=str)
 )
-@click.option("--basis", is_flag=True, help="Also one frame per single source at each focus.")
+@click.option(
+    "--station",
+    "station",
+    metavar="STATION",
+    type=click.Path(path_type=str),
+    help="Record the Modbus station of a STATION file.",
+)
+@click.option(
+    "--simulate",
+    "scene",
+    metavar="SCENE",
+    type=click.Path(path_type=str),
+    help="Record the simulated station of a SCENE file.",
+)
+@click.option(
+    "--out",
+    required=True,
+    metavar="STACK",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="The stack directory to write.",
+)
+@click.option(
+    "--basis",
+    is_flag=True,
+    help="Also record one frame per single light source at each focused z.",
+)
 @click.option(
     "--report",
     "report_path",
+    metavar="REPORT",
     type=click.Path(dir_okay=False, path_type=Path),
     help="Where to write the run's report (default: STACK/report.json).",
 )
 @click.option("--overwrite", is_flag=True, help="Replace a stack already at --out.")
-@click.option("--quiet", is_flag=True, help="No progress lines on stderr.")
+@click.option("--quiet", is_flag=True, help="Print no progress lines on stderr.")
 @click.pass_context
 def record(
     ctx: click.Context,
@@ -275,7 +381,11 @@ def record(
     overwrite: bool,
     quiet: bool,
 ) -> None:
-    """Run the procedure and record every grabbed frame into a stack for replay."""
+    """Record every frame of a run into a stack for replay.
+
+    Runs the procedure with the RECIPE files and writes every grabbed frame; the run's
+    report goes into the stack too, so that run --replay STACK reproduces it.
+    """
     from flexinspect.job import run_job
 
     if (station is None) == (scene is None):
@@ -299,15 +409,27 @@ def record(
 
 @main.group()
 def recipe() -> None:
-    """Recipes: one YAML file per chip family."""
+    """Check recipes, one YAML file per chip family."""
 
 
 @recipe.command("check")
-@click.argument("recipes", nargs=-1, required=True, type=click.Path(path_type=str))
-@click.option("--layers", default=3, show_default=True, help="LED layers of the station.")
+@click.argument(
+    "recipes", metavar="RECIPE...", nargs=-1, required=True, type=click.Path(path_type=str)
+)
+@click.option(
+    "--layers",
+    type=WHOLE,
+    default=3,
+    show_default=True,
+    metavar="N",
+    help="The number of LED layers of the station.",
+)
 @click.pass_context
 def recipe_check(ctx: click.Context, recipes: Sequence[str], layers: int) -> None:
-    """Validate RECIPE files; print file:line:col: field: message for each error."""
+    """Validate RECIPE files and print every error with its place.
+
+    One line per error: file:line:col: field: message.
+    """
     from flexinspect.recipe import check_layers, load_recipe
     from flexinspect.yamlio import DocumentError
 

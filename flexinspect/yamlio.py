@@ -210,7 +210,7 @@ class _LimitError(Exception):
 def _event_source(text: str) -> Any:
     """A YAML event parser: libyaml's when PyYAML has it (about 6x faster), else PyYAML's."""
     try:
-        from yaml.cyaml import CParser
+        from yaml.cyaml import CParser  # type: ignore[attr-defined]
     except ImportError:  # PyYAML built without libyaml
         return yaml.SafeLoader(text)
     return CParser(text)
@@ -439,7 +439,7 @@ class _Checks:
     def _hashable_key(self, key_node: yaml.Node) -> Any:
         if not isinstance(key_node, yaml.ScalarNode):
             return None
-        value = self.loader.construct_object(key_node)  # type: ignore[no-untyped-call]
+        value = self.loader.construct_object(key_node)
         try:
             hash(value)
         except TypeError:

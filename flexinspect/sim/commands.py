@@ -18,23 +18,29 @@ __all__ = ["scene_json_schema", "simulate_command"]
 
 
 @click.command("simulate")
-@click.argument("scene", type=click.Path(path_type=str))
+@click.argument("scene", metavar="SCENE", type=click.Path(path_type=str))
 @click.option(
-    "--out", "out", required=True, type=click.Path(path_type=str), help="Stack directory."
+    "--out",
+    "out",
+    required=True,
+    metavar="STACK",
+    type=click.Path(path_type=str),
+    help="The stack directory to write.",
 )
 @click.option(
     "--z",
     "z_range",
     default=None,
-    metavar="FROM:TO:STEP",
-    help="Camera positions in mm (TO included), or one Z. Default: the stage's start.",
+    metavar="FROM:TO:STEP|Z",
+    help="The camera positions in mm, from FROM to TO (included) by STEP, or one Z "
+    "(default: the stage's start).",
 )
 @click.option(
     "--states",
     "states",
     multiple=True,
     metavar="basis|on-off|JSON",
-    help="Light states: 'basis' (one per source, the default), 'on-off' (every on/off "
+    help="The light states: 'basis' (one per source, the default), 'on-off' (every on/off "
     "combination) or a JSON light state; repeat to combine.",
 )
 @click.option("--no-noise", is_flag=True, help="Render without sensor noise.")
@@ -47,7 +53,10 @@ def simulate_command(
     no_noise: bool,
     overwrite: bool,
 ) -> None:
-    """Render SCENE (a scene YAML) into a flexinspect-stack/1 stack with ground truth."""
+    """Render a SCENE file into a stack of simulated frames.
+
+    The stack (flexinspect-stack/1) carries the scene's ground truth per part.
+    """
     from flexinspect.sim.scene import load_scene
     from flexinspect.sim.simulate import (
         check_z_values,

@@ -17,6 +17,7 @@ from typing import Any
 
 import click
 
+from flexinspect.params import FINITE, WHOLE
 from flexinspect.station.config import station_json_schema
 
 __all__ = ["station_group", "station_json_schema"]
@@ -24,52 +25,68 @@ __all__ = ["station_group", "station_json_schema"]
 
 @click.group("station")
 def station_group() -> None:
-    """Station tools: the simulated Modbus station."""
+    """Serve a simulated Modbus station."""
 
 
 @station_group.command("serve")
-@click.argument("station", type=click.Path(path_type=str))
+@click.argument("station", metavar="STATION", type=click.Path(path_type=str))
 @click.option(
     "--scene",
     default=None,
+    metavar="SCENE",
     type=click.Path(path_type=str),
-    help="Scene whose stage (travel, start z) the device simulates. Default: the "
-    "station's simulated camera scene.",
+    help="The scene whose stage (travel, start z) the device simulates (default: the "
+    "station's simulated camera scene).",
 )
-@click.option("--port", type=int, default=None, help="TCP port. Default: the station's.")
-@click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind.")
 @click.option(
-    "--speed", "speed_mm_s", type=float, default=50.0, show_default=True, help="Stage mm/s."
+    "--port",
+    type=WHOLE,
+    default=None,
+    metavar="PORT",
+    help="The TCP port to listen on (default: the station's).",
+)
+@click.option(
+    "--host", default="127.0.0.1", show_default=True, metavar="HOST", help="The address to bind."
+)
+@click.option(
+    "--speed",
+    "speed_mm_s",
+    type=FINITE,
+    default=50.0,
+    show_default=True,
+    metavar="MM_S",
+    help="The stage speed in mm/s.",
 )
 @click.option(
     "--backlash",
     "backlash_mm",
-    type=float,
+    type=FINITE,
     default=0.0,
     show_default=True,
-    help="Stage backlash in mm.",
+    metavar="MM",
+    help="The stage backlash in mm.",
 )
 @click.option(
     "--stall-after",
-    type=int,
+    type=WHOLE,
     default=None,
     metavar="N",
-    help="Fault injection: the move after N moves stalls.",
+    help="Inject a fault: the move after N moves stalls.",
 )
 @click.option(
     "--fault-on-move",
-    type=int,
+    type=WHOLE,
     default=None,
     metavar="N",
-    help="Fault injection: the fault bit rises on move N.",
+    help="Inject a fault: the fault bit rises on move N.",
 )
 @click.option(
     "--exception-register",
     "exception_registers",
-    type=int,
+    type=WHOLE,
     multiple=True,
     metavar="ADDR",
-    help="Fault injection: register ADDR answers exception code 2.",
+    help="Inject a fault: register ADDR answers exception code 2 (repeatable).",
 )
 @click.option("--unhomed", is_flag=True, help="Start with the homed bit clear.")
 def serve_command(
@@ -84,7 +101,10 @@ def serve_command(
     exception_registers: tuple[int, ...],
     unhomed: bool,
 ) -> None:
-    """Serve STATION's register map as a simulated Modbus TCP device (Ctrl-C stops)."""
+    """Serve a STATION file's register map as a simulated Modbus device.
+
+    A Modbus TCP server with a simulated z stage, until Ctrl-C or SIGTERM.
+    """
     from flexinspect.errors import InputError
     from flexinspect.station.config import load_station
     from flexinspect.station.modbus_server import Faults, RunningServer, make_state, serve
