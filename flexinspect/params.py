@@ -67,7 +67,7 @@ class NamedChoice(click.Choice):
         names = [str(c) for c in self.choices]
         if value in names:
             return value
-        close = difflib.get_close_matches(str(value), names, n=1, cutoff=0.6)
+        close = difflib.get_close_matches(str(value), names, n=1, cutoff=0.75)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise InputError(
             f"{option_name(param)}: unknown {self.what} {value!r}{hint}; expected one of: "

@@ -378,12 +378,20 @@ class _Checks:
     def __init__(self, loader: _Composer, path: Path) -> None:
         self.loader = loader
         self.path = path
-        self.errors: list[str] = []
+        self._errors: list[tuple[int, int, str]] = []
         self._checked: set[int] = set()
 
     def _error(self, node: yaml.Node, loc: Loc, message: str) -> None:
         field_ = format_loc(loc) or "(top level)"
-        self.errors.append(f"{_mark(self.path, node.start_mark)}: {field_}: {message}")
+        mark = node.start_mark
+        self._errors.append(
+            (mark.line, mark.column, f"{_mark(self.path, mark)}: {field_}: {message}")
+        )
+
+    @property
+    def errors(self) -> list[str]:
+        """The errors found, in the order of the document."""
+        return [text for _, _, text in sorted(self._errors)]
 
     def _first(self, node: yaml.Node) -> bool:
         if id(node) in self._checked:
@@ -803,7 +811,10 @@ def _describe_union(tp: Any, groups: Mapping[str, list[_Error]]) -> str:
 
 
 def _did_you_mean(word: str, choices: Sequence[str]) -> str:
-    match = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    """`` (did you mean 'x'?)`` for the closest choice, or nothing: a choice that begins
+    with the word (``dy`` for ``dy_mm``, a unit left out), else a close spelling."""
+    prefixed = [c for c in choices if len(word) >= 2 and c.startswith(word + "_")]
+    match = prefixed[:1] or difflib.get_close_matches(word, list(choices), n=1, cutoff=0.75)
     return f" (did you mean '{match[0]}'?)" if match else ""
 
 
