@@ -7,7 +7,6 @@ expected a finite number (got nan)``.
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Iterable
 from typing import Any
@@ -15,6 +14,7 @@ from typing import Any
 import click
 
 from flexinspect.errors import InputError
+from flexinspect.yamlio import did_you_mean
 
 
 def option_name(param: click.Parameter | None) -> str:
@@ -67,8 +67,7 @@ class NamedChoice(click.Choice):
         names = [str(c) for c in self.choices]
         if value in names:
             return value
-        close = difflib.get_close_matches(str(value), names, n=1, cutoff=0.75)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        hint = did_you_mean(str(value), names)
         raise InputError(
             f"{option_name(param)}: unknown {self.what} {value!r}{hint}; expected one of: "
             + ", ".join(names)

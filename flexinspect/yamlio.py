@@ -810,7 +810,7 @@ def _describe_union(tp: Any, groups: Mapping[str, list[_Error]]) -> str:
     return "; or ".join(dict.fromkeys(msgs))
 
 
-def _did_you_mean(word: str, choices: Sequence[str]) -> str:
+def did_you_mean(word: str, choices: Sequence[str]) -> str:
     """`` (did you mean 'x'?)`` for the closest choice, or nothing: a choice that begins
     with the word (``dy`` for ``dy_mm``, a unit left out), else a close spelling."""
     prefixed = [c for c in choices if len(word) >= 2 and c.startswith(word + "_")]
@@ -837,14 +837,14 @@ def _message(e: _Error, data: Any) -> tuple[Loc, str]:
         present = _data_at(data, loc[:-1])
         given = set(present) if isinstance(present, Mapping) else set()
         keys = [k for k in _model_keys(e.parent) if k not in given]
-        return loc, "unknown key" + _did_you_mean(str(loc[-1]), keys)
+        return loc, "unknown key" + did_you_mean(str(loc[-1]), keys)
     elif e.type == "missing":
         return loc, "required key is missing"
     elif e.type == "union_tag_invalid":
         key = str(e.ctx.get("discriminator", "")).strip("'")
         tags = re.findall(r"'([^']*)'", str(e.ctx.get("expected_tags", "")))
         tag = str(e.ctx.get("tag", ""))
-        text = f"expected one of {', '.join(tags)} (got {tag!r})" + _did_you_mean(tag, tags)
+        text = f"expected one of {', '.join(tags)} (got {tag!r})" + did_you_mean(tag, tags)
         return ((*loc, key) if key else loc), text
     elif e.type == "union_tag_not_found":
         key = str(e.ctx.get("discriminator", "")).strip("'")

@@ -101,7 +101,7 @@ def serve_command(
     exception_registers: tuple[int, ...],
     unhomed: bool,
 ) -> None:
-    """Serve a STATION file's register map as a simulated Modbus device.
+    """Serve a STATION file's registers as a simulated Modbus device.
 
     A Modbus TCP server with a simulated z stage, until Ctrl-C or SIGTERM.
     """
