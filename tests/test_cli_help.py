@@ -178,11 +178,11 @@ def test_property_whole_numbers(n: int) -> None:
 
 
 def test_named_choice_keeps_click_choice_display() -> None:
-    choice = NamedChoice(["a_b", "c"], "thing")
+    choice = NamedChoice(["tall_one", "c"], "thing")
     assert isinstance(choice, click.Choice)
     assert choice.convert("c", None, None) == "c"
     with pytest.raises(InputError) as info:
-        choice.convert("a", None, None)
-    assert (
-        str(info.value) == "value: unknown thing 'a' (did you mean 'a_b'?); expected one of: a_b, c"
+        choice.convert("tall", None, None)
+    assert str(info.value) == (
+        "value: unknown thing 'tall' (did you mean 'tall_one'?); expected one of: tall_one, c"
     )
