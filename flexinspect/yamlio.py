@@ -343,6 +343,9 @@ def parse_yaml(
         if checks.errors:
             raise DocumentError(checks.errors)
         data = loader.construct_document(node) if node is not None else None
+    except (ValueError, TypeError, KeyError, AttributeError, OverflowError) as exc:
+        # Every scalar was constructed once above; this is a safety net for the rest.
+        raise InputError(f"{path}: the {what} is not valid YAML ({exc})") from None
     except _LimitError as exc:
         raise InputError(f"{_mark(path, exc.mark)}: the {what} is refused: {exc.message}") from None
     except yaml.MarkedYAMLError as exc:
@@ -447,7 +450,9 @@ class _Checks:
     def _hashable_key(self, key_node: yaml.Node) -> Any:
         if not isinstance(key_node, yaml.ScalarNode):
             return None
-        value = self.loader.construct_object(key_node)
+        value = self._scalar(key_node)
+        if value is _MISSING:
+            return None
         try:
             hash(value)
         except TypeError:
@@ -483,11 +488,22 @@ class _Checks:
                         key_node2.start_mark.line + 1, key_node2.start_mark.column + 1
                     )
 
+    def _scalar(self, node: yaml.ScalarNode) -> Any:
+        """The value of a scalar, or ``_MISSING`` when it cannot be one (an error)."""
+        try:
+            return self.loader.construct_object(node)
+        except (ValueError, TypeError, KeyError, AttributeError, OverflowError):
+            # PyYAML's constructors fail so on ``!!float x``, ``!!int x``, ``!!bool x``,
+            # ``!!timestamp x``; forget the node, or it would read as a recursive one.
+            self.loader.recursive_objects.pop(node, None)
+            return _MISSING
+
     def _finite(self, node: yaml.ScalarNode, loc: Loc) -> None:
-        if node.tag != _FLOAT_TAG:
-            return
-        value = self.loader.construct_yaml_float(node)
-        if not math.isfinite(value):
+        value = self._scalar(node)
+        if value is _MISSING:
+            tag = node.tag.removeprefix("tag:yaml.org,2002:")
+            self._error(node, loc, f"expected a valid !!{tag} (got {node.value!r})")
+        elif node.tag == _FLOAT_TAG and not math.isfinite(value):
             self._error(node, loc, f"expected a finite number (got {node.value})")
 
 

@@ -84,3 +84,27 @@ def test_describe() -> None:
     assert LightState(leds=(100, 0, 100), diffusers=(0, 0, 100)).describe() == (
         "leds=[100,0,100] diffusers=[0,0,100]"
     )
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('{"leds": [NaN]}', "light state: leds[0]: expected a finite number (got NaN)"),
+        ('{"leds": [100, -Infinity]}',
+         "light state: leds[1]: expected a finite number (got -Infinity)"),
+        ('{"backlight": 1e999}', "light state: backlight: expected a finite number (got 1e999)"),
+        ('{"projector": "inf"}', "light state: projector: expected a finite number (got 'inf')"),
+        ('{"difusers": [0, 100]}',
+         "light state: difusers: unknown key (did you mean 'diffusers'?)"),
+        ('{"led": [1]}', "light state: led: unknown key (did you mean 'leds'?)"),
+    ],
+)  # fmt: skip
+def test_json_light_states_are_finite_and_spelled_right(text: str, message: str) -> None:
+    with pytest.raises(ValueError) as info:
+        LightState.parse(text)
+    assert str(info.value) == message
+
+
+def test_a_mapping_with_a_float_nan_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"^light state: leds\[0\]: expected a finite number"):
+        LightState.parse({"leds": [float("nan")]})

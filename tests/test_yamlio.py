@@ -451,3 +451,23 @@ def test_discriminated_unions_name_the_tag(tmp_path: Path) -> None:
     assert messages_of(text, tmp_path, PartPlacement) == [
         "3:20: defects[0].dy: unknown key (did you mean 'dy_mm'?)"
     ]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("a: !!float foo\n", "1:4: a: expected a valid !!float (got 'foo')"),
+        ("a: !!int 1.5\n", "1:4: a: expected a valid !!int (got '1.5')"),
+        ("a: !!bool maybe\n", "1:4: a: expected a valid !!bool (got 'maybe')"),
+        ("a: !!timestamp soon\n", "1:4: a: expected a valid !!timestamp (got 'soon')"),
+        ("!!int x: 1\n", "1:1: x: expected a valid !!int (got 'x')"),
+    ],
+)
+def test_tagged_scalars_that_are_not_their_type(text: str, expected: str, tmp_path: Path) -> None:
+    assert messages_of(text, tmp_path) == [expected]
+
+
+def test_unsafe_and_unknown_tags_are_refused(tmp_path: Path) -> None:
+    for text in ("a: !!python/object/apply:os.system [ls]\n", "a: !thing 1\n"):
+        with pytest.raises(InputError, match=r"r.yaml:1:4: the file is not valid YAML \(could not"):
+            load_yaml(write(tmp_path, text))
