@@ -105,6 +105,8 @@ class YamlDocument:
     path: Path
     data: Any
     positions: dict[Loc, Position]
+    #: Where each value itself starts (``positions`` has its key, for a mapping's value).
+    values: dict[Loc, Position] = field(default_factory=dict)
 
     def where(self, loc: Loc) -> str:
         """``file:line:col`` of the deepest known position on the way to ``loc``."""
@@ -112,6 +114,11 @@ class YamlDocument:
         if pos is None:
             return str(self.path)
         return f"{self.path}:{pos.line}:{pos.column}"
+
+    def where_value(self, loc: Loc) -> str:
+        """``file:line:col`` of the value at ``loc`` (else as :meth:`where`)."""
+        pos = self.values.get(tuple(loc))
+        return f"{self.path}:{pos.line}:{pos.column}" if pos else self.where(loc)
 
     def position(self, loc: Loc) -> Position | None:
         """The position of ``loc``, or of its nearest ancestor that has one."""
@@ -340,6 +347,7 @@ def parse_yaml(
         checks = _Checks(loader, path)
         if node is not None:
             checks.walk(node, (), positions)
+            values = checks.values
         if checks.errors:
             raise DocumentError(checks.errors)
         data = loader.construct_document(node) if node is not None else None
@@ -358,7 +366,9 @@ def parse_yaml(
         raise InputError(f"{path}: the {what} is not valid YAML ({text_})") from None
     finally:
         loader.dispose()
-    return YamlDocument(path=path, data=data, positions=positions)
+    return YamlDocument(
+        path=path, data=data, positions=positions, values=values if node is not None else {}
+    )
 
 
 def _mark(path: Path, mark: Any) -> str:
@@ -382,6 +392,7 @@ class _Checks:
         self.loader = loader
         self.path = path
         self._errors: list[tuple[int, int, str]] = []
+        self.values: dict[Loc, Position] = {}
         self._checked: set[int] = set()
 
     def _error(self, node: yaml.Node, loc: Loc, message: str) -> None:
@@ -404,6 +415,7 @@ class _Checks:
 
     def walk(self, node: yaml.Node, loc: Loc, positions: dict[Loc, Position]) -> None:
         positions[loc] = Position(node.start_mark.line + 1, node.start_mark.column + 1)
+        self.values[loc] = positions[loc]
         if isinstance(node, yaml.ScalarNode):
             if self._first(node):
                 self._finite(node, loc)
@@ -953,7 +965,7 @@ def validate(doc: YamlDocument, model: type[M]) -> M:
     if texts:
         raise DocumentError(
             [
-                f"{doc.where(loc)}: {format_loc(loc)}: expected a finite number "
+                f"{doc.where_value(loc)}: {format_loc(loc)}: expected a finite number "
                 f"(got {_yaml_text(_data_at(doc.data, loc))})"
                 for loc in texts
             ]

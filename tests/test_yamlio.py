@@ -162,7 +162,7 @@ def test_texts_read_as_non_finite_numbers_are_refused(spelling: str, tmp_path: P
     text = f"name: x\nautofocus:\n  coarse_step_mm: {spelling}\n"
     shown = repr(yaml.safe_load(spelling))
     assert messages_of(text, tmp_path, Outer) == [
-        f"3:3: autofocus.coarse_step_mm: expected a finite number (got {shown})"
+        f"3:19: autofocus.coarse_step_mm: expected a finite number (got {shown})"
     ]
 
 
