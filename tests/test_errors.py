@@ -78,7 +78,7 @@ def test_the_report_error_names_what_stopped_the_run(exc: BaseException, text: s
     ("args", "line"),
     [
         (["run"],
-         "flexinspect: error: run: Missing argument 'RECIPES...' (see 'main run --help')"),
+         "flexinspect: error: run: Missing argument 'RECIPE...' (see 'main run --help')"),
         (["run", "r.yaml"],
          "flexinspect: error: run: Missing option '--out' (see 'main run --help')"),
         (["run", "r.yaml", "--out"], "flexinspect: error: Option '--out' requires an argument"),
@@ -88,10 +88,9 @@ def test_the_report_error_names_what_stopped_the_run(exc: BaseException, text: s
          "flexinspect: error: run: give exactly one of --simulate SCENE, --replay STACK or "
          "--station STATION (see 'main run --help')"),
         (["focus", "s", "--max-acquisitions", "x"],
-         "flexinspect: error: focus: Invalid value for '--max-acquisitions': 'x' is not a valid "
-         "integer (see 'main focus --help')"),
+         "flexinspect: error: --max-acquisitions: expected a whole number (got 'x')"),
         (["recipe", "check"],
-         "flexinspect: error: recipe check: Missing argument 'RECIPES...' "
+         "flexinspect: error: recipe check: Missing argument 'RECIPE...' "
          "(see 'main recipe check --help')"),
     ],
 )  # fmt: skip
@@ -104,7 +103,7 @@ def test_usage_errors_are_one_line_and_exit_2(args: list[str], line: str) -> Non
 
 def test_help_still_prints_the_usage() -> None:
     code, out, _ = cli("run", "--help")
-    assert code == 0 and out.startswith("Usage: main run [OPTIONS] RECIPES...")
+    assert code == 0 and out.startswith("Usage: main run [OPTIONS] RECIPE...")
     code, out, err = cli()  # a bare command prints its help, as click does
     assert code == 2 and "Commands:" in out + err
     code, out, _ = cli("--version")
