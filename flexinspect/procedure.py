@@ -240,7 +240,7 @@ class Procedure:
                 self.chip_sink(chip)
                 durations["images"] = durations.get("images", 0.0) + time.perf_counter() - t_io
         if not blobs:
-            report.message = "no object found in the backlight image"
+            report.message = "no object found in the backlight image" + self._frame_levels()
         durations["procedure"] = time.perf_counter() - t0
         report.profile_s = {
             "kernels": dict(self.kernel_s),
@@ -248,6 +248,18 @@ class Procedure:
         }
         report.summary = Summary.of(report.chips)
         return report
+
+    def _frame_levels(self) -> str:
+        """What the backlight frame holds, to tell an empty stage from a dark frame."""
+        image = self.segmentation_image
+        if image is None or image.size == 0:
+            return ""
+        lo, hi = float(np.min(image)), float(np.max(image))
+        full = self.station.saturation
+        return (
+            f" (its grey levels span {lo:g} .. {hi:g} of the camera's full scale {full:g}; "
+            "a part must differ from the stage by 10 % of the full scale)"
+        )
 
     def _segment(self, report: Report) -> list[Blob]:
         seg = self.recipes[0].recipe.segmentation
