@@ -159,6 +159,7 @@ def test_schema_documents_the_map_choices() -> None:
     assert set(schema["properties"]) == {
         "modbus",
         "camera",
+        "run_deadline_s",
         "pixel_size_mm",
         "saturation",
         "name",

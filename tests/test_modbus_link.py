@@ -95,24 +95,24 @@ def test_diffuser_of_an_unlit_layer_is_written_clear(server: Served, link: Modbu
     assert raw_client(server.port).read_holding_registers(0, 8) == [0, 1000, 0, 0, 0, 0, 0, 0]
 
 
+@pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize(
     ("z_mm", "words"),
     [(12.345, [0, 12345]), (-1.234, [0xFFFF, 0x10000 - 1234]), (70.0, [1, 70000 - 65536])],
 )
-def test_z_target_is_micrometres_high_word_first(
-    server: Served, link: ModbusLink, z_mm: float, words: list[int]
-) -> None:
-    # A client travel wider than the device's, so that 70 mm reaches the device (whose
-    # soft limit faults) and the words of a target above 65.535 mm can be checked.
-    stage = ModbusStage(
-        link, link.config.map, (-2.0, 80.0), poll_interval_s=0.005, move_timeout_s=1.0
-    )
-    if z_mm > 8:
-        with pytest.raises(HardwareError, match=r"\(fault\): the stage reports a fault"):
-            stage.move_z(z_mm)
-    else:
-        assert stage.move_z(z_mm) == pytest.approx(z_mm)
-    assert raw_client(server.port).read_holding_registers(10, 2) == words
+def test_z_target_is_micrometres_high_word_first(kind: str, z_mm: float, words: list[int]) -> None:
+    # A travel up to 80 mm, so that the words of a target above 65.535 mm can be checked.
+    with serve(kind, travel_mm=(-2.0, 80.0), speed_mm_s=2000.0) as server:
+        link = ModbusLink(_config(server.port, travel_mm=[-2.0, 80.0]))
+        link.connect()
+        try:
+            stage = ModbusStage(
+                link, link.config.map, (-2.0, 80.0), poll_interval_s=0.005, move_timeout_s=1.0
+            )
+            assert stage.move_z(z_mm) == pytest.approx(z_mm)
+            assert raw_client(server.port).read_holding_registers(10, 2) == words
+        finally:
+            link.close()
 
 
 def test_move_reads_the_actual_position_back(server: Served, link: ModbusLink) -> None:

@@ -31,7 +31,6 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    NonNegativeFloat,
     PositiveFloat,
     field_validator,
     model_validator,
@@ -61,11 +60,14 @@ TABLE_WORDS: dict[str, str] = {
     "input_register": "input register",
 }
 BIT_TABLES = ("coil", "discrete_input")
+#: A run's overall deadline (``run_deadline_s``), the default of every station.
+DEFAULT_RUN_DEADLINE_S = 3600.0
+MAX_RUN_DEADLINE_S = 86400.0
 WRITABLE_TABLES = ("coil", "holding_register")
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Signal(_Strict):
@@ -297,11 +299,16 @@ class ModbusConfig(_Strict):
     host: str = Field("127.0.0.1", description="Host name or IP address of the device.")
     port: int = Field(502, ge=1, le=65535, description="TCP port.")
     device_id: int = Field(1, ge=0, le=255, description="Modbus unit (device) id.")
-    timeout_s: PositiveFloat = Field(1.0, description="Time-out of one request.")
-    retries: int = Field(
-        2, ge=0, le=10, description="Reconnects and retries of a request that is safe to repeat."
+    timeout_s: float = Field(
+        1.0, gt=0, le=60, description="Time-out of one request, in (0, 60] s."
     )
-    retry_delay_s: NonNegativeFloat = Field(0.2, description="Pause before a reconnect.")
+    retries: int = Field(
+        2,
+        ge=0,
+        le=10,
+        description="Reconnects and retries of a request that is safe to repeat, 0-10.",
+    )
+    retry_delay_s: float = Field(0.2, ge=0, le=10, description="Pause before a reconnect, 0-10 s.")
     map: RegisterMap = Field(
         description="'default', a full register map, or {base: default, <signal>: ...}."
     )
@@ -310,12 +317,18 @@ class ModbusConfig(_Strict):
         None,
         description="Lowest and highest z; defaults to the replay stack's or scene's range.",
     )
-    settle_move_s: NonNegativeFloat = Field(0.05, description="Pause after a move arrived.")
-    settle_lights_s: NonNegativeFloat = Field(0.02, description="Pause after a light change.")
-    poll_interval_s: NonNegativeFloat = Field(
-        0.01, description="Pause between status polls of a move."
+    settle_move_s: float = Field(
+        0.05, ge=0, le=10, description="Pause after a move arrived, 0-10 s."
     )
-    move_timeout_s: PositiveFloat = Field(10.0, description="Longest a move may take.")
+    settle_lights_s: float = Field(
+        0.02, ge=0, le=10, description="Pause after a light change, 0-10 s."
+    )
+    poll_interval_s: float = Field(
+        0.01, ge=0.001, le=10, description="Pause between status polls of a move, 1 ms-10 s."
+    )
+    move_timeout_s: float = Field(
+        10.0, gt=0, le=600, description="Longest a move may take, in (0, 600] s."
+    )
     home_on_open: bool = Field(False, description="Home the stage when the station opens.")
 
     @field_validator("map", mode="before")
@@ -410,6 +423,13 @@ class StationConfig(_Strict):
 
     modbus: ModbusConfig
     camera: CameraConfig
+    run_deadline_s: float = Field(
+        DEFAULT_RUN_DEADLINE_S,
+        gt=0,
+        le=MAX_RUN_DEADLINE_S,
+        description="Longest a run on the station may take, in (0, 86400] s; past it every "
+        "station operation fails as on a fault.",
+    )
     pixel_size_mm: PositiveFloat | None = Field(
         None,
         description="Object-side size of one pixel; required for opencv, else from the "

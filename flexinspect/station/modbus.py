@@ -50,6 +50,7 @@ from flexinspect.station.config import (
     StationConfig,
 )
 from flexinspect.station.lightstate import LightState
+from flexinspect.station.lock import StationLock
 
 log = logging.getLogger(__name__)
 # pymodbus logs connection failures at ERROR on its own logger; a library must not print
@@ -181,9 +182,11 @@ class ModbusLink:
     repeats; ``reconnects`` the connections opened after the first.
     """
 
-    def __init__(self, config: ModbusConfig) -> None:
+    def __init__(self, config: ModbusConfig, *, lock: bool = True) -> None:
         self.config = config
         self.endpoint = f"modbus {config.host}:{config.port}"
+        self._lock_station = lock
+        self.lock: StationLock | None = None
         # pymodbus's own retries would resend any request, a move command too: we retry
         # ourselves, only what is safe to repeat.
         self.client = ModbusTcpClient(
@@ -198,13 +201,19 @@ class ModbusLink:
     # -- connection ----------------------------------------------------------------------
 
     def connect(self) -> None:
-        """Connect, retrying ``retries`` times; HardwareError when the device is not there."""
+        """Lock the station (one run per station, :mod:`flexinspect.station.lock`), then
+        connect, retrying ``retries`` times; HardwareError when the station is in use or
+        the device is not there."""
+        if self._lock_station and self.lock is None:
+            cfg = self.config
+            self.lock = StationLock.acquire(cfg.host, cfg.port, cfg.device_id)
         attempts = self.config.retries + 1
         for attempt in range(attempts):
             if attempt:
                 time.sleep(self.config.retry_delay_s)
             if self._open():
                 return
+        self.release()
         raise HardwareError(
             f"{self.endpoint}: cannot connect ({self._why_not()}) after {attempts} "
             f"attempt{'s' if attempts > 1 else ''}"
@@ -235,7 +244,17 @@ class ModbusLink:
             return (exc.strerror or str(exc)).lower()
 
     def close(self) -> None:
-        self.client.close()
+        """Close the connection and release the station's lock."""
+        try:
+            self.client.close()
+        finally:
+            self.release()
+
+    def release(self) -> None:
+        """Release the station's lock (idempotent)."""
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
 
     @property
     def connected(self) -> bool:

@@ -43,9 +43,16 @@ from typing import Any
 from pymodbus.constants import ExcCodes
 from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
+from pymodbus.simulator.simcore import SimCore
 
 from flexinspect.errors import HardwareError, InputError
-from flexinspect.station.config import BIT_TABLES, ModbusConfig, RegisterMap, StationConfig
+from flexinspect.station.config import (
+    BIT_TABLES,
+    ModbusConfig,
+    RegisterMap,
+    Signal,
+    StationConfig,
+)
 from flexinspect.station.lightstate import LightState
 from flexinspect.station.modbus import decode, encode
 
@@ -66,6 +73,7 @@ _FUNCTION_TABLE = {
     4: "input_register",
 }
 ILLEGAL_ADDRESS = 2
+ILLEGAL_VALUE = 3
 
 
 @dataclass
@@ -75,12 +83,19 @@ class Faults:
     ``stall_after_moves``: that many moves arrive; the next one stops half way with the
     moving bit set, forever. ``fault_on_move``: the fault bit rises during that move
     (1-based). ``exception_registers``: register addresses (any register table) whose
-    requests answer exception code 2 (illegal data address).
+    requests answer exception code 2 (illegal data address). ``restart_at_request``: the
+    device restarts (:meth:`DeviceState.restart`: registers and stage back to their
+    power-on state) when it receives that request (1-based), and, with
+    ``restart_drops_connections`` (the default), drops every connection without
+    answering it, as a power cycle does; otherwise it answers on the same connection,
+    from its power-on state.
     """
 
     stall_after_moves: int | None = None
     fault_on_move: int | None = None
     exception_registers: frozenset[int] = field(default_factory=frozenset)
+    restart_at_request: int | None = None
+    restart_drops_connections: bool = True
 
 
 @dataclass(frozen=True)
@@ -118,6 +133,7 @@ class StageModel:
         if speed_mm_s <= 0:
             raise ValueError("speed_mm_s must be > 0")
         self.travel_mm = (lo, hi)
+        self.start_z_mm = float(start_z_mm)
         self.speed_mm_s = float(speed_mm_s)
         self.backlash_mm = float(backlash_mm)
         self.home_z_mm = min(max(0.0 if home_z_mm is None else home_z_mm, lo), hi)
@@ -179,6 +195,17 @@ class StageModel:
             if self._move is not None:
                 self._stop_at_now()
                 self._in_position = False
+
+    def power_on(self) -> None:
+        """Back to the power-on state: at the start z, still, not homed, no fault."""
+        with self._lock:
+            self.commands.append(("power on", self.start_z_mm))
+            self._motor = self._load = self.start_z_mm
+            self._move = None
+            self._homing = False
+            self._homed = False
+            self._fault = False
+            self._in_position = True
 
     def raise_fault(self) -> None:
         """Set the fault bit now (and stop), as a drive error would."""
@@ -259,6 +286,14 @@ class StageModel:
 class DeviceState:
     """The register image of a station's map, wired to a :class:`StageModel`.
 
+    It answers as a strict PLC does: an address that no signal of the map uses, read or
+    written, answers exception code 2 (illegal data address), and so does a request that
+    straddles one, a write to a value the device only reports (z actual, status), or a
+    request touching an ``exception_registers`` address; a write whose value is out of
+    its signal's range (a light beyond 0-100 %, a z target beyond the travel, a command
+    that is not move, home or stop) answers exception code 3 (illegal data value). A
+    refused request writes nothing.
+
     ``read``/``write`` return an exception code (int) or the values / None; every
     server implementation calls them, pymodbus through :func:`sim_device`.
     """
@@ -271,26 +306,67 @@ class DeviceState:
         self.n_layers = n_layers or len(regmap.leds)
         self._lock = threading.RLock()
         sizes = dict.fromkeys(TABLES, 1)
-        for _, sig in regmap.signals():
+        #: ``{table: {address: signal name}}`` of every mapped address.
+        self.mapped: dict[str, dict[int, str]] = {t: {} for t in TABLES}
+        for name, sig in regmap.signals():
             sizes[sig.table] = max(sizes[sig.table], sig.last + 1)
-        # Room beyond the last signal, as PLC memory has: reads there answer 0.
+            for addr in range(sig.address, sig.last + 1):
+                self.mapped[sig.table].setdefault(addr, name)
+        # What a client may write: the lights, the z target and the command.
+        self._writable: list[tuple[str, Signal]] = [
+            *regmap.light_signals(),
+            ("z target", regmap.z_target),
+            ("command", regmap.command),
+        ]
+        self.writable: dict[str, set[int]] = {t: set() for t in TABLES}
+        for _, sig in self._writable:
+            self.writable[sig.table].update(range(sig.address, sig.last + 1))
+        # Room beyond the last signal: pymodbus's own check answers exception code 2
+        # there; inside it, ours (``mapped``) does.
         self.sizes = {t: n + 16 for t, n in sizes.items()}
         self.image: dict[str, list[int]] = {t: [0] * n for t, n in self.sizes.items()}
         self.requests = 0
+        self.refused = 0
         self.light_changes = 0
+        self.restarts = 0
+        #: Closes every client connection (set by the server that serves this state).
+        self.drop_connections: Callable[[], None] | None = None
         self._refresh()
 
     @property
     def faults(self) -> Faults:
         return self.stage.faults
 
-    def _check(self, table: str, address: int, count: int) -> int | None:
-        if address < 0 or address + count > self.sizes[table]:
+    def _check(self, table: str, address: int, count: int, *, write: bool = False) -> int | None:
+        span = range(address, address + count)
+        allowed = self.writable[table] if write else self.mapped[table]
+        if address < 0 or any(a not in allowed for a in span):
             return ILLEGAL_ADDRESS
-        if table not in BIT_TABLES and any(
-            a in self.faults.exception_registers for a in range(address, address + count)
-        ):
+        if table not in BIT_TABLES and any(a in self.faults.exception_registers for a in span):
             return ILLEGAL_ADDRESS
+        return None
+
+    def _out_of_range(self, table: str, new: list[int], span: range) -> str | None:
+        """Why the image ``new`` (of ``table``) holds a value out of range, or None."""
+        lo, hi = self.stage.travel_mm
+        for name, sig in self._writable:
+            if sig.table != table or not (sig.address <= span[-1] and span[0] <= sig.last):
+                continue
+            if sig.table in BIT_TABLES:
+                continue  # a coil is on or off: always in range
+            value = decode(sig, new[sig.address : sig.last + 1])
+            if not math.isfinite(value):
+                return f"{name}: {value} is not a number"
+            if name == "command":
+                codes = self.map.commands
+                if int(value) not in (codes.move, codes.home, codes.stop):
+                    return f"command: {value:g} is not move, home or stop"
+            elif name == "z target":
+                eps = 0.5 / sig.scale
+                if not lo - eps <= value <= hi + eps:
+                    return f"z target: {value:g} mm is beyond the travel {lo:g} .. {hi:g} mm"
+            elif not -0.5 / sig.scale <= value <= 100 + 0.5 / sig.scale:
+                return f"{name}: {value:g} % is beyond 0 .. 100 %"
         return None
 
     def read(self, table: str, address: int, count: int) -> list[int] | int:
@@ -298,6 +374,7 @@ class DeviceState:
             self.requests += 1
             code = self._check(table, address, count)
             if code is not None:
+                self.refused += 1
                 return code
             self._refresh()
             return list(self.image[table][address : address + count])
@@ -307,12 +384,20 @@ class DeviceState:
             self.requests += 1
             if table not in ("coil", "holding_register"):
                 return 1  # illegal function
-            code = self._check(table, address, len(values))
+            code = self._check(table, address, len(values), write=True)
             if code is not None:
+                self.refused += 1
                 return code
             words = [int(v) & 0xFFFF for v in values]
-            self.image[table][address : address + len(words)] = words
             span = range(address, address + len(words))
+            new = list(self.image[table])
+            new[address : address + len(words)] = words
+            why = self._out_of_range(table, new, span)
+            if why is not None:
+                log.info("write to %s %d refused (exception code 3): %s", table, address, why)
+                self.refused += 1
+                return ILLEGAL_VALUE
+            self.image[table][address : address + len(words)] = words
             if any(
                 sig.table == table and sig.address in span for _, sig in self.map.light_signals()
             ):
@@ -322,6 +407,17 @@ class DeviceState:
                 self._command(int(decode(cmd, self.image[table][cmd.address : cmd.last + 1])))
             self._refresh()
             return None
+
+    def restart(self) -> None:
+        """Power-cycle the device: every register and the stage back to their power-on
+        state (lights off, z target 0, the stage at its start z, not homed)."""
+        with self._lock:
+            self.restarts += 1
+            for table in self.image.values():
+                table[:] = [0] * len(table)
+            self.stage.power_on()
+            self._refresh()
+            log.warning("the device restarted (registers and stage at their power-on state)")
 
     def _command(self, code: int) -> None:
         codes = self.map.commands
@@ -390,6 +486,15 @@ def sim_device(state: DeviceState, device_id: int) -> SimDevice:
         registers: list[int],
         set_values: list[int] | list[bool] | None,
     ) -> ExcCodes | None:
+        faults = state.faults
+        if faults.restart_at_request is not None and state.requests + 1 == (
+            faults.restart_at_request
+        ):
+            state.restart()
+            if faults.restart_drops_connections and state.drop_connections is not None:
+                state.requests += 1
+                state.drop_connections()  # the request is never answered
+                return ExcCodes.DEVICE_FAILURE
         table = _FUNCTION_TABLE.get(function_code)
         if table is None:
             return ExcCodes.ILLEGAL_FUNCTION
@@ -488,6 +593,21 @@ class RunningServer:
     def faults(self) -> Faults:
         return self.state.stage.faults
 
+    def restart(self, *, drop_connections: bool = True) -> None:
+        """Power-cycle the device now (:meth:`DeviceState.restart`); by default also drop
+        every connection, as a power cycle does."""
+        self.state.restart()
+        if drop_connections and self.state.drop_connections is not None:
+            done = threading.Event()
+
+            def drop() -> None:
+                assert self.state.drop_connections is not None
+                self.state.drop_connections()
+                done.set()
+
+            self.loop.call_soon_threadsafe(drop)
+            done.wait(5.0)
+
     def stop(self, timeout: float = 10.0) -> None:
         """Stop listening and drop every connection (idempotent)."""
         if self.loop.is_closed():
@@ -498,10 +618,39 @@ class RunningServer:
             self.thread.join(timeout)
 
 
+class _OneDevice(SimCore):
+    """pymodbus's simulator core for one device id: a request for another id answers
+    exception code 11 (gateway target did not respond), as a gateway does, instead of
+    pymodbus's device failure (code 4) for the missing device."""
+
+    def __init__(self, device: SimDevice) -> None:
+        super().__init__(device)
+        self.only_id = device.id
+
+    async def async_getValues(
+        self, device_id: int, func_code: int, address: int, count: int = 1
+    ) -> list[int] | list[bool] | ExcCodes:
+        if device_id != self.only_id:
+            return ExcCodes.GATEWAY_NO_RESPONSE
+        return await super().async_getValues(device_id, func_code, address, count)
+
+    async def async_setValues(
+        self, device_id: int, func_code: int, address: int, values: list[int] | list[bool]
+    ) -> ExcCodes | None:
+        if device_id != self.only_id:
+            return ExcCodes.GATEWAY_NO_RESPONSE
+        return await super().async_setValues(device_id, func_code, address, values)
+
+
 class _TcpServer(ModbusTcpServer):
-    """pymodbus's TCP server that also remembers its connections' transports, so that a
-    shutdown closes every one of them (a connection that pymodbus already let go of
-    could otherwise stay open until the garbage collector finds it)."""
+    """pymodbus's TCP server for one device (:class:`_OneDevice`) that also remembers its
+    connections' transports, so that a shutdown closes every one of them (a connection
+    that pymodbus already let go of could otherwise stay open until the garbage
+    collector finds it)."""
+
+    def __init__(self, device: SimDevice, **kwargs: Any) -> None:
+        super().__init__(device, **kwargs)
+        self.context = _OneDevice(device)
 
     def handle_new_connection(self) -> Any:
         protocol = super().handle_new_connection()
@@ -531,6 +680,15 @@ async def _serve(
     loop = asyncio.get_running_loop()
     stop_event = asyncio.Event()
     server = _TcpServer(sim_device(state, device_id), address=(host, port))
+
+    def drop_connections() -> None:
+        for transport in server.open_transports():
+            if isinstance(transport, asyncio.WriteTransport):
+                transport.abort()  # at once, unsent answers dropped: a power cut
+            else:
+                transport.close()
+
+    state.drop_connections = drop_connections
     try:
         await server.serve_forever(background=True)
     except RuntimeError:
