@@ -299,9 +299,7 @@ class ModbusConfig(_Strict):
     host: str = Field("127.0.0.1", description="Host name or IP address of the device.")
     port: int = Field(502, ge=1, le=65535, description="TCP port.")
     device_id: int = Field(1, ge=0, le=255, description="Modbus unit (device) id.")
-    timeout_s: float = Field(
-        1.0, gt=0, le=60, description="Time-out of one request, in (0, 60] s."
-    )
+    timeout_s: float = Field(1.0, gt=0, le=60, description="Time-out of one request, in (0, 60] s.")
     retries: int = Field(
         2,
         ge=0,

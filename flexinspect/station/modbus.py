@@ -175,6 +175,24 @@ def plan_blocks(signals: Sequence[tuple[str, Signal]], *, max_count: int = 120) 
 # -- the link ----------------------------------------------------------------------------
 
 
+class ModbusExceptionError(HardwareError):
+    """The device answered with a Modbus exception response (``code``)."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+#: What an error while opening the station probably means, by exception code.
+_OPENING_HINTS = {
+    1: "does the device implement these function codes?",
+    2: "does the station's register map match the device?",
+    3: "does the station's register map match the device?",
+    10: "is modbus.device_id {device_id} the device's unit id?",
+    11: "is modbus.device_id {device_id} the device's unit id?",
+}
+
+
 class ModbusLink:
     """One Modbus TCP connection; every request goes through :meth:`request`.
 
@@ -196,6 +214,11 @@ class ModbusLink:
         self.retried = 0
         self.reconnects = 0
         self._connected_once = False
+        self._reconnected = False  # a reconnect whose device state is not checked yet
+        self._checking = False
+        #: Called after every reconnect, before the pending request is sent: checks that
+        #: the device still holds what was commanded (:class:`DeviceWatch`).
+        self.on_reconnect: Callable[[], None] | None = None
         self._dirty = False  # a request was interrupted: the stream may hold a stale answer
 
     # -- connection ----------------------------------------------------------------------
@@ -225,6 +248,7 @@ class ModbusLink:
         if ok:
             if self._connected_once:
                 self.reconnects += 1
+                self._reconnected = True
                 log.info("%s: reconnected", self.endpoint)
             self._connected_once = True
             self._dirty = False
@@ -303,6 +327,14 @@ class ModbusLink:
                 problem = f"cannot reconnect: {self._why_not()}"
                 first = first or problem
                 continue
+            if self._reconnected and self.on_reconnect is not None and not self._checking:
+                # The device may have restarted: check what it holds before going on.
+                self._reconnected = False
+                self._checking = True
+                try:
+                    self.on_reconnect()
+                finally:
+                    self._checking = False
             self._dirty = True
             self.round_trips += 1
             log.debug(
@@ -346,7 +378,9 @@ class ModbusLink:
             if answer.isError():
                 code = int(getattr(answer, "exception_code", 0))
                 name = EXCEPTION_NAMES.get(code, "unknown exception")
-                raise HardwareError(f"{self.endpoint}: {what}: exception code {code} ({name})")
+                raise ModbusExceptionError(
+                    f"{self.endpoint}: {what}: exception code {code} ({name})", code
+                )
             if not write:
                 got = len(answer.bits if table in BIT_TABLES else answer.registers)
                 if got < (count or 1):
@@ -363,11 +397,15 @@ class ModbusLink:
         told = first if problem == first else f"{first}; then {problem}"
         raise HardwareError(f"{self.endpoint}: {what}: {told}{note}")
 
-    def read(self, signals: Sequence[tuple[str, Signal]]) -> dict[str, float]:
+    def read(
+        self, signals: Sequence[tuple[str, Signal]], *, retries: int | None = None
+    ) -> dict[str, float]:
         """Read signals in as few requests as possible; ``{name: value in units}``."""
         out: dict[str, float] = {}
         for block in plan_blocks(signals):
-            answer = self.request(block.where(), block.table, block.address, count=block.count)
+            answer = self.request(
+                block.where(), block.table, block.address, count=block.count, retries=retries
+            )
             words = answer.bits if block.table in BIT_TABLES else answer.registers
             for name, sig in block.members:
                 lo = sig.address - block.address
@@ -437,7 +475,10 @@ class ModbusLights:
         self._n_layers = n_layers
         self.settle_s = settle_s
         self._state = LightState()
+        self._commanded: dict[str, float] | None = None  # levels last written
+        self._pending = False  # a write of the lights is under way
         self.changes = 0
+        self.restored = 0
         self._signals = [
             ("backlight", regmap.backlight),
             *[(f"led {k}", regmap.leds[k - 1]) for k in range(1, n_layers + 1)],
@@ -472,15 +513,51 @@ class ModbusLights:
                 f"station has {self._n_layers} LED layers"
             )
         levels = self._levels(state)
-        self.link.write([(name, sig, levels[name]) for name, sig in self._signals])
+        self._pending = True
+        try:
+            self.link.write([(name, sig, levels[name]) for name, sig in self._signals])
+        finally:
+            self._pending = False
+        self._commanded = levels
         self._state = state
         self.changes += 1
         if self.settle_s > 0:
             time.sleep(self.settle_s)
 
+    def _expected(self) -> dict[str, float]:
+        """What each light register should read back: the commanded level through the
+        register's encoding (a coil reads 100 % for any level > 0)."""
+        assert self._commanded is not None
+        return {
+            name: decode(sig, encode(sig, self._commanded[name])) for name, sig in self._signals
+        }
+
+    def _differences(self, got: dict[str, float]) -> list[str]:
+        """``holding register 1 (led 1) reads 0 % (commanded 100 %)`` per light that
+        does not hold what was commanded; empty before anything was commanded."""
+        if self._commanded is None:
+            return []
+        out = []
+        for (name, sig), (_, want) in zip(self._signals, self._expected().items(), strict=True):
+            if abs(got[name] - want) > 1e-9:
+                out.append(f"{sig.where()} ({name}) reads {got[name]:g} % (commanded {want:g} %)")
+        return out
+
     def read_state(self) -> LightState:
-        """The light state the device holds now (its registers read back)."""
+        """The light state the device holds now (its registers read back).
+
+        Raises :class:`HardwareError` when it is not what was last commanded (the device
+        restarted without dropping the connection, or another client wrote the
+        registers): a frame is never taken under lights nobody commanded.
+        """
         got = self.link.read(self._signals)
+        if not self._pending:
+            diffs = self._differences(got)
+            if diffs:
+                raise HardwareError(
+                    f"{self.link.endpoint}: {'; '.join(diffs)}: the device restarted or "
+                    "another client wrote the lights"
+                )
         n = self._n_layers
         return LightState(
             backlight=_percent(got["backlight"]),
@@ -489,9 +566,40 @@ class ModbusLights:
             projector=_percent(got["projector"]),
         )
 
+    def restore(self) -> bool:
+        """After a reconnect: read the lights back and, when the device lost them (a
+        restart), write the commanded levels again (safe: they are absolute values).
+        Returns whether it restored them. Sends only reads while a light change is
+        under way (that change writes every light anyway)."""
+        if self._commanded is None or self._pending:
+            return False
+        diffs = self._differences(self.link.read(self._signals, retries=0))
+        if not diffs:
+            return False
+        log.warning(
+            "%s: after a reconnect %s; restoring the commanded lights",
+            self.link.endpoint,
+            "; ".join(diffs),
+        )
+        self.link.write(
+            [(name, sig, self._commanded[name]) for name, sig in self._signals], retries=0
+        )
+        self.restored += 1
+        if self.settle_s > 0:
+            time.sleep(self.settle_s)
+        return True
+
     def off(self, *, retries: int | None = None) -> None:
-        """Switch every source off."""
-        self.link.write([(name, sig, 0.0) for name, sig in self._signals], retries=retries)
+        """Switch every source off (after a reconnect, without checking the device
+        first: the lights go off whatever state it is in)."""
+        self._pending = True
+        check, self.link.on_reconnect = self.link.on_reconnect, None
+        try:
+            self.link.write([(name, sig, 0.0) for name, sig in self._signals], retries=retries)
+        finally:
+            self._pending = False
+            self.link.on_reconnect = check
+        self._commanded = self._levels(LightState())
         self._state = LightState()
 
     def close(self) -> None:
@@ -545,6 +653,8 @@ class ModbusStage:
         blocks = plan_blocks(self._status + self._actual)
         self._poll = self._status + (self._actual if len(blocks) == 1 else [])
         self._last: tuple[float, float] | None = None  # (target, actual) of the last move
+        self._target: float | None = None  # the z target register as last written
+        self._homed_seen = False  # the homed bit was set: it must stay set
         self.moves = 0
         self.polls = 0
 
@@ -558,12 +668,70 @@ class ModbusStage:
         return self.read_z()
 
     def read_z(self) -> float:
-        return self.link.read(self._actual)["z actual"]
+        """The z actual read from the device (with the status when one request reads
+        both). Raises :class:`HardwareError` when the device lost its state since the
+        last move: the homed bit cleared, or the stage is not where it stopped."""
+        if len(self._poll) > len(self._status):
+            status = self.read_status()
+            z = status["z actual"]
+        else:
+            z = self.link.read(self._actual)["z actual"]
+        self._check_still(z)
+        return z
 
     def read_status(self) -> dict[str, float]:
         """``moving``, ``homed``, ``fault``, ``in_position`` (0/1), and ``z actual``
-        when it is read with them."""
-        return self.link.read(self._poll)
+        when it is read with them. Raises :class:`HardwareError` when the homed bit,
+        once seen set, is clear (the device restarted)."""
+        status = self.link.read(self._poll)
+        self._check_homed(status)
+        return status
+
+    def _check_homed(self, status: dict[str, float], when: str = "") -> None:
+        if status["homed"] > 0:
+            self._homed_seen = True
+        elif self._homed_seen:
+            self._homed_seen = False  # said once
+            raise HardwareError(
+                f"{self.link.endpoint}: {self.map.homed.where()} (homed): the homed bit "
+                f"cleared{when}: the device restarted or lost its position; a move is "
+                "never resent automatically"
+            )
+
+    def _tolerance_mm(self) -> float:
+        # Two counts of the z actual, and at least 5 um: a stage at rest may dither.
+        return max(2.0 / self.map.z_actual.scale, 0.005)
+
+    def _check_still(self, z: float, when: str = "") -> None:
+        if self._last is not None and abs(z - self._last[1]) > self._tolerance_mm():
+            stopped = self._last[1]
+            raise HardwareError(
+                f"{self.link.endpoint}: {self.map.z_actual.where()} (z actual): reads "
+                f"{z:g} mm{when}, but the stage stopped at {stopped:g} mm: the device "
+                "restarted or the stage moved on its own; a move is never resent automatically"
+            )
+
+    def verify(self) -> None:
+        """After a reconnect: check that the device still holds the z target last written,
+        the homed bit and (at rest) the z where the stage stopped; a move is never resent,
+        so a difference is a :class:`HardwareError`."""
+        when = " after a reconnect"
+        if self._target is not None:
+            sig = self.map.z_target
+            got = self.link.read([("z target", sig)], retries=0)["z target"]
+            want = decode(sig, encode(sig, self._target))
+            if abs(got - want) > 0.5 / sig.scale:
+                raise HardwareError(
+                    f"{self.link.endpoint}: {sig.where()} (z target): reads {got:g} mm"
+                    f"{when}, but {want:g} mm was commanded: the device restarted; a move is "
+                    "never resent automatically"
+                )
+        status = self.link.read(self._poll, retries=0)
+        self._check_homed(status, when)
+        z = status.get("z actual")
+        if z is None:
+            z = self.link.read(self._actual, retries=0)["z actual"]
+        self._check_still(z, when)
 
     def _fault(self, message: str) -> HardwareError:
         return HardwareError(f"{self.link.endpoint}: {self.map.fault.where()} (fault): {message}")
@@ -585,7 +753,9 @@ class ModbusStage:
         if self._last is not None and abs(self._last[0] - z) <= _EPS_MM:
             return self._last[1]
         self._last = None
+        self._target = None
         self.link.write([("z target", self.map.z_target, z)])
+        self._target = z
         self._command("move", self.map.commands.move)
         actual = self._wait(f"move to z = {z:g} mm", lambda st: True)
         self.moves += 1
@@ -595,6 +765,7 @@ class ModbusStage:
     def home(self) -> float:
         """Home the stage (command ``home``), wait until homed and still; return z."""
         self._last = None
+        self._homed_seen = False  # homing clears the bit until it is done
         self._command("home", self.map.commands.home)
         return self._wait("homing", lambda st: st["homed"] > 0, need_in_position=False)
 
@@ -664,7 +835,29 @@ class ModbusStage:
 # -- cameras that follow the device ------------------------------------------------------
 # The replay and simulated cameras with ``read_back=True``: they answer for the light
 # state and z read back from the device (the light registers and the z actual), not for
-# what was commanded.
+# what was commanded. Reading them back also checks that the device still holds what
+# was commanded (a restart that kept the connection); an OpenCV camera gets the same
+# check before each grab from :class:`CheckedCamera`.
+
+
+class CheckedCamera:
+    """A camera whose every grab is preceded by reading the lights and the z back from
+    the device (2 round trips), which raises :class:`HardwareError` when the device no
+    longer holds what was commanded: no frame is taken on a reset station."""
+
+    def __init__(self, camera: Any, lights: ModbusLights, stage: ModbusStage) -> None:
+        self.camera = camera
+        self.lights = lights
+        self.stage = stage
+
+    def grab(self) -> Any:
+        self.lights.read_state()
+        self.stage.read_z()
+        return self.camera.grab()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.camera, name)
+
 
 # -- the station -------------------------------------------------------------------------
 
@@ -745,8 +938,29 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
             poll_interval_s=mb.poll_interval_s,
             move_timeout_s=mb.move_timeout_s,
         )
-        lights.off()
+        try:
+            lights.off()
+        except ModbusExceptionError as exc:
+            hint = _OPENING_HINTS.get(exc.code)
+            if hint is None:
+                raise
+            raise HardwareError(
+                f"{exc} while opening the station ({hint.format(device_id=mb.device_id)})"
+            ) from None
+        except HardwareError as exc:
+            if "no answer within" not in str(exc):
+                raise
+            raise HardwareError(
+                f"{exc} while opening the station (is modbus.device_id {mb.device_id} the "
+                "device's unit id, and is it a Modbus TCP device?)"
+            ) from None
         status = stage.read_status()
+
+        def check_after_reconnect() -> None:
+            stage.verify()
+            lights.restore()
+
+        link.on_reconnect = check_after_reconnect
         if status["fault"] > 0 and not mb.home_on_open:
             raise stage._fault("the stage reports a fault (home it, or set home_on_open)")
         if mb.home_on_open:
@@ -764,7 +978,7 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
             from flexinspect.station.opencv_camera import OpenCVCamera
 
             assert cam.opencv is not None
-            camera = OpenCVCamera(cam.opencv)
+            camera = CheckedCamera(OpenCVCamera(cam.opencv), lights, stage)
             saturation = saturation or float(2**cam.opencv.bit_depth - 1)
     except BaseException:
         link.close()
@@ -774,6 +988,7 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
         device_id=mb.device_id,
         link=link,
         round_trips=lambda: link.round_trips,
+        lights_restored=lambda: lights.restored,
     )
     return Station(
         lights=lights,

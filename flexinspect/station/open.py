@@ -1,5 +1,10 @@
 """Open a station from the CLI's choice of backend: a simulated scene, a recorded stack,
 or a station file (lights and stage over Modbus TCP, :mod:`flexinspect.station.modbus`).
+
+Every opener gives the station the run's overall deadline
+(:func:`flexinspect.station.deadline.with_deadline`): the station file's
+``run_deadline_s``, or :data:`~flexinspect.station.config.DEFAULT_RUN_DEADLINE_S` for a
+simulated or replayed station, so that it is one mechanism whatever the backend.
 """
 
 from __future__ import annotations
@@ -7,31 +12,41 @@ from __future__ import annotations
 from pathlib import Path
 
 from flexinspect.station.base import Station
+from flexinspect.station.config import DEFAULT_RUN_DEADLINE_S
+from flexinspect.station.deadline import with_deadline
 
 
-def open_simulated(scene: str | Path) -> Station:
+def open_simulated(scene: str | Path, *, run_deadline_s: float | None = None) -> Station:
     """The simulated station of a scene file (physically based renderer)."""
     from flexinspect.station.simulated import SimulatedStation
 
-    return SimulatedStation.from_scene(scene)
+    station = SimulatedStation.from_scene(scene)
+    return with_deadline(station, run_deadline_s or DEFAULT_RUN_DEADLINE_S)
 
 
-def open_replay(stack: str | Path, *, strict: bool = False) -> Station:
+def open_replay(
+    stack: str | Path, *, strict: bool = False, run_deadline_s: float | None = None
+) -> Station:
     """A station that replays a recorded stack (``strict``: see ``open_stack``)."""
     from flexinspect.station.replay import replay_station
 
-    return replay_station(stack, strict=strict)
+    station = replay_station(stack, strict=strict)
+    return with_deadline(station, run_deadline_s or DEFAULT_RUN_DEADLINE_S)
 
 
-def open_station_file(path: str | Path) -> Station:
+def open_station_file(path: str | Path, *, run_deadline_s: float | None = None) -> Station:
     """The Modbus station of a station file (``--station``): lights and stage over
     Modbus TCP, the camera the file names. Paths in it are relative to its directory.
+
+    The station is locked for this run (one run per station) before anything is sent,
+    and its deadline is the file's ``run_deadline_s`` (unless ``run_deadline_s`` is given).
     """
     from flexinspect.station.config import load_station
     from flexinspect.station.modbus import modbus_station
 
     config, _ = load_station(path)
-    return modbus_station(config, Path(path).parent)
+    station = modbus_station(config, Path(path).parent)
+    return with_deadline(station, run_deadline_s or config.run_deadline_s)
 
 
 def input_paths(kind: str, path: str | Path) -> list[tuple[str, Path, bool]]:
