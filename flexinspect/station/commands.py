@@ -88,6 +88,19 @@ def station_group() -> None:
     metavar="ADDR",
     help="Inject a fault: register ADDR answers exception code 2 (repeatable).",
 )
+@click.option(
+    "--restart-at",
+    type=click.IntRange(min=1),
+    default=None,
+    metavar="N",
+    help="Fault injection: the device restarts at request N (registers and stage back to "
+    "their power-on state) and drops every connection.",
+)
+@click.option(
+    "--restart-keeps-connection",
+    is_flag=True,
+    help="With --restart-at: keep the connections open and answer from the power-on state.",
+)
 @click.option("--unhomed", is_flag=True, help="Start with the homed bit clear.")
 def serve_command(
     station: str,
@@ -99,6 +112,8 @@ def serve_command(
     stall_after: int | None,
     fault_on_move: int | None,
     exception_registers: tuple[int, ...],
+    restart_at: int | None,
+    restart_keeps_connection: bool,
     unhomed: bool,
 ) -> None:
     """Serve a STATION file's registers as a simulated Modbus device.
@@ -120,6 +135,8 @@ def serve_command(
         stall_after_moves=stall_after,
         fault_on_move=fault_on_move,
         exception_registers=frozenset(exception_registers),
+        restart_at_request=restart_at,
+        restart_drops_connections=not restart_keeps_connection,
     )
     state = make_state(
         config,
