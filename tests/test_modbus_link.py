@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flexinspect.errors import HardwareError, TravelError
+from flexinspect.errors import TravelError
 from flexinspect.station.config import ModbusConfig, Signal
 from flexinspect.station.lightstate import LightState
 from flexinspect.station.modbus import (

@@ -397,6 +397,25 @@ class ModbusLink:
         told = first if problem == first else f"{first}; then {problem}"
         raise HardwareError(f"{self.endpoint}: {what}: {told}{note}")
 
+    def diagnose(self) -> HardwareError | None:
+        """After a lost answer to a command (which is never resent): reconnect once and
+        run the reconnect check; the error it raised (the device restarted), or None
+        (it sends reads, and the lights again when the device lost them)."""
+        if self.on_reconnect is None or self._checking:
+            return None
+        try:
+            if not self._open():
+                return None
+            self._reconnected = False
+            self._checking = True
+            try:
+                self.on_reconnect()
+            finally:
+                self._checking = False
+        except HardwareError as exc:
+            return exc
+        return None
+
     def read(
         self, signals: Sequence[tuple[str, Signal]], *, retries: int | None = None
     ) -> dict[str, float]:
@@ -777,13 +796,22 @@ class ModbusStage:
     def _command(self, name: str, code: int) -> None:
         sig = self.map.command
         # Never repeated: if the answer is lost the device may be moving already.
-        self.link.request(
-            f"{sig.where()} (command {name})",
-            sig.table,
-            sig.address,
-            values=cast(list[int], encode(sig, float(code))),
-            retry=False,
-        )
+        try:
+            self.link.request(
+                f"{sig.where()} (command {name})",
+                sig.table,
+                sig.address,
+                values=cast(list[int], encode(sig, float(code))),
+                retry=False,
+            )
+        except ModbusExceptionError:
+            raise
+        except HardwareError as exc:
+            # The answer was lost: when the device restarted, say that instead.
+            restarted = self.link.diagnose()
+            if restarted is not None:
+                raise restarted from None
+            raise exc from None
 
     def _wait(
         self,
