@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -51,3 +52,14 @@ def pcb_sweep() -> Path:
     if not (PCB_SWEEP / "stack.yaml").is_file():
         pytest.skip(f"real data not present: {PCB_SWEEP} (the shared/ folder beside the repo)")
     return PCB_SWEEP
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _station_lock_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Station locks (one run per station) of the tests go to a directory of their own,
+    not the machine's (subprocesses inherit it)."""
+    path = tmp_path_factory.mktemp("station-locks")
+    patch = pytest.MonkeyPatch()
+    patch.setenv("FLEXINSPECT_LOCK_DIR", str(path))
+    yield path
+    patch.undo()

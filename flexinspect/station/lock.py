@@ -17,8 +17,10 @@ a refused run can name it::
 
 ``flock`` locks belong to the open file: the kernel releases them when the holder
 closes the file (:meth:`StationLock.release`, called by ``Station.close()``) or dies,
-so a crashed run never leaves a stale lock. Lock files are never deleted (deleting a
-locked file lets a third run lock a new file of the same name).
+so a crashed run never leaves a stale lock (its file stays, unlocked, and the next run
+takes it). A run that lets go deletes its file first, while it still holds it; a run
+that locks a file checks that it is still the one at its path (else a third run could
+lock a new file of the same name at the same time).
 """
 
 from __future__ import annotations
@@ -121,33 +123,28 @@ class StationLock:
         directory = lock_dir()
         _ensure_dir(directory)
         path = directory / _file_name(key)
-        flags = os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC
-        try:
-            fd = os.open(path, flags | os.O_RDWR, 0o644)
-        except PermissionError:
-            # Another user's lock file in the shared directory: reading is enough to lock.
+        for _ in range(10):
+            fd = _open_lock_file(path)
             try:
-                fd = os.open(path, flags | os.O_RDONLY)
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
+                holder = _holder(fd)
+                os.close(fd)
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise HardwareError(
+                        f"station lock {path}: cannot lock it ({exc.strerror})"
+                    ) from None
+                name = label or f"{host}:{port}"
                 raise HardwareError(
-                    f"station lock {path}: cannot open it ({exc.strerror})"
+                    f"station {name} is in use by {holder}; one run per station"
                 ) from None
-        except OSError as exc:
-            why = "a symbolic link" if exc.errno == errno.ELOOP else exc.strerror
-            raise HardwareError(f"station lock {path}: cannot open it ({why})") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            holder = _holder(fd)
+            # The holder before us deletes the file when it lets go; locking a file that
+            # is no longer the one at ``path`` locks nothing: open it again.
+            if _same_file(fd, path):
+                break
             os.close(fd)
-            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise HardwareError(
-                    f"station lock {path}: cannot lock it ({exc.strerror})"
-                ) from None
-            name = label or f"{host}:{port}"
-            raise HardwareError(
-                f"station {name} is in use by {holder}; one run per station"
-            ) from None
+        else:
+            raise HardwareError(f"station lock {path}: it keeps being replaced; cannot lock it")
         lock = cls(key, path, fd)
         lock._write_holder()
         return lock
@@ -169,12 +166,38 @@ class StationLock:
         return self._fd is not None
 
     def release(self) -> None:
-        """Release the lock (idempotent)."""
+        """Release the lock (idempotent), deleting the lock file while still holding it
+        (a run waiting on the deleted file sees it replaced and opens the path again)."""
         fd, self._fd = self._fd, None
         if fd is not None:
-            with contextlib.suppress(OSError):
-                os.ftruncate(fd, 0)  # no stale holder text for the next reader
+            with contextlib.suppress(OSError):  # another user's file: leave it
+                if _same_file(fd, self.path):
+                    self.path.unlink()
             os.close(fd)  # closing the file releases the flock
+
+
+def _open_lock_file(path: Path) -> int:
+    flags = os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC
+    try:
+        return os.open(path, flags | os.O_RDWR, 0o644)
+    except PermissionError:
+        # Another user's lock file in the shared directory: reading is enough to lock.
+        try:
+            return os.open(path, flags | os.O_RDONLY)
+        except OSError as exc:
+            raise HardwareError(f"station lock {path}: cannot open it ({exc.strerror})") from None
+    except OSError as exc:
+        why = "a symbolic link" if exc.errno == errno.ELOOP else exc.strerror
+        raise HardwareError(f"station lock {path}: cannot open it ({why})") from None
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        st = os.stat(path, follow_symlinks=False)
+    except OSError:
+        return False
+    mine = os.fstat(fd)
+    return (st.st_dev, st.st_ino) == (mine.st_dev, mine.st_ino)
 
 
 def _holder(fd: int) -> str:
