@@ -718,8 +718,9 @@ class ModbusStage:
             )
 
     def _tolerance_mm(self) -> float:
-        # Two counts of the z actual, and at least 5 um: a stage at rest may dither.
-        return max(2.0 / self.map.z_actual.scale, 0.005)
+        # A stage at rest may dither or settle inside its in-position window: allow two
+        # counts of the z actual and at least 20 um (a tenth of a typical fine step).
+        return max(2.0 / self.map.z_actual.scale, 0.02)
 
     def _check_still(self, z: float, when: str = "") -> None:
         if self._last is not None and abs(z - self._last[1]) > self._tolerance_mm():
