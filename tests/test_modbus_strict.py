@@ -6,6 +6,8 @@ written), exception code 11 for another unit id."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 from collections.abc import Iterator
 from typing import Any
 
@@ -194,3 +196,34 @@ def test_a_light_write_is_taken_iff_it_is_within_0_to_1000(
     ok = alt.write_single_register(register, value)
     assert ok is (value <= 1000)
     assert alt.read_holding_registers(register, 1) == ([value] if ok else before)
+
+
+@pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll (libmodbus) is not installed")
+@pytest.mark.parametrize(
+    ("args", "values", "said"),
+    [
+        (["-t", "4", "-r", "0"], ["5000"], "Illegal data value"),
+        (["-t", "4", "-r", "12"], ["9"], "Illegal data value"),
+        (["-t", "4:int", "-B", "-r", "10"], ["20000"], "Illegal data value"),
+        (["-t", "4", "-r", "8"], [], "Illegal data address"),
+        (["-t", "4", "-r", "7", "-c", "2"], [], "Illegal data address"),
+        (["-t", "3", "-r", "20", "-c", "4"], [], "Illegal data address"),
+        (["-a", "5", "-t", "4", "-r", "0"], [], "Target device failed to respond"),
+        (["-t", "4", "-r", "0"], ["1000"], "Written 1 references"),
+    ],
+)
+def test_mbpoll_a_libmodbus_client_agrees(
+    server: RunningServer, args: list[str], values: list[str], said: str
+) -> None:
+    """The third client: mbpoll (libmodbus), 0-based references, one poll."""
+    command = ["mbpoll", "-m", "tcp", "-p", str(server.port), "-0", "-1", "-o", "1"]
+    if "-a" not in args:
+        command += ["-a", "1"]
+    done = subprocess.run(
+        [*command, *args, "127.0.0.1", *values],
+        capture_output=True,
+        text=True,
+        timeout=20,
+        check=False,
+    )
+    assert said in done.stdout + done.stderr
