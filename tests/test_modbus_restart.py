@@ -7,6 +7,7 @@ bit of every poll."""
 from __future__ import annotations
 
 import json
+import signal
 from pathlib import Path
 
 import pytest
@@ -202,3 +203,81 @@ def test_serve_takes_the_restart_options(tmp_path: Path) -> None:
     )
     assert result.exit_code == 2
     assert "--restart-at" in result.stderr
+
+
+def test_an_opencv_station_checks_the_device_before_each_grab(tmp_path: Path) -> None:
+    """A camera that does not read the device back (OpenCV) is put behind the same
+    check: a restart that kept the connection fails the grab before the frame."""
+    import numpy as np
+
+    from flexinspect.station.config import ModbusConfig
+    from flexinspect.station.modbus import CheckedCamera, ModbusLights, ModbusLink, ModbusStage
+
+    class Frames:
+        grabs = 0
+
+        def grab(self) -> np.ndarray:
+            self.grabs += 1
+            return np.zeros((4, 4), np.uint8)
+
+    config = ModbusConfig.model_validate(
+        {"map": "default", "travel_mm": [-2.0, 8.0], "poll_interval_s": 0.002}
+    )
+    with running_server(config, speed_mm_s=500.0) as server:
+        link = ModbusLink(config.model_copy(update={"port": server.port}))
+        link.connect()
+        try:
+            lights = ModbusLights(link, config.map, 3)
+            stage = ModbusStage(link, config.map, (-2.0, 8.0), poll_interval_s=0.002)
+            frames = Frames()
+            camera = CheckedCamera(frames, lights, stage)
+            lights.apply(STATE)
+            stage.move_z(1.0)
+            camera.grab()
+            server.restart(drop_connections=False)
+            with pytest.raises(HardwareError, match=r"\(led 1\) reads 0 % \(commanded 100 %\)"):
+                camera.grab()
+            assert frames.grabs == 1 and camera.grabs == 1  # attributes reach the camera
+        finally:
+            lights.close()
+
+
+@pytest.mark.timeout(30)
+def test_serve_restart_at_drops_the_connection_and_resets_the_registers() -> None:
+    import subprocess
+    import sys
+
+    from .modbus_alt import raw_client
+
+    code = (
+        "import sys; from flexinspect.station.commands import station_group; "
+        "station_group(sys.argv[1:], prog_name='flexinspect station')"
+    )
+    station = str(FIXTURES / "stations" / "sim-fig11.yaml")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "serve", station, "--port", "0", "--restart-at", "3"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        port = int(line.split("on 127.0.0.1:")[1].split()[0])
+        client = raw_client(port)
+        assert client.write_multiple_registers(0, [1000, 500])  # request 1
+        assert client.read_input_registers(22, 1) == [0b1010]  # 2: homed, in position
+        assert client.read_holding_registers(0, 2) is None  # 3: the restart, no answer
+        assert client.read_holding_registers(0, 2) == [0, 0]  # reconnected: lights off
+        assert client.read_input_registers(22, 1) == [0b1000]  # not homed any more
+        client.close()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "stopped after 5 requests" in out
+    assert "the device restarted" in err
