@@ -23,6 +23,17 @@ registers (one for the default map). A move writes the target, then the command,
 the status (with the z actual when it is contiguous: one request per poll) until the
 stage is in position and not moving, raising on the fault bit and after
 ``move_timeout_s``, and returns the z read back from the device.
+
+One run per station: :meth:`ModbusLink.connect` locks the station
+(:mod:`flexinspect.station.lock`) before anything is sent; ``close()`` lets it go.
+
+A device that restarts comes back with its power-on state. After every reconnect,
+before the pending request is sent, the z target, the status and the z actual are read
+back (a lost target, a cleared homed bit or a stage at rest that moved is a
+:class:`~flexinspect.errors.HardwareError`: a move is never resent), then the lights
+(restored when they were lost: they are absolute values). A restart that keeps the
+connection is caught by the read-back of the lights and z before every grab and by the
+homed bit of every status read.
 """
 
 from __future__ import annotations
@@ -217,7 +228,8 @@ class ModbusLink:
         self._reconnected = False  # a reconnect whose device state is not checked yet
         self._checking = False
         #: Called after every reconnect, before the pending request is sent: checks that
-        #: the device still holds what was commanded (:class:`DeviceWatch`).
+        #: the device still holds what was commanded (set by :func:`modbus_station`:
+        #: :meth:`ModbusStage.verify`, then :meth:`ModbusLights.restore`).
         self.on_reconnect: Callable[[], None] | None = None
         self._dirty = False  # a request was interrupted: the stream may hold a stale answer
 
