@@ -12,8 +12,14 @@ map (:mod:`flexinspect.station.config`) over a register image of its own
   ``in position`` when it stopped at the target, optionally with backlash (the z actual
   is the load side, which lags the motor by up to half the backlash after a reversal)
   and with injected faults (:class:`Faults`): a move that stalls, the fault bit on a
-  given move, registers that answer exception code 2 (illegal data address);
-* a target beyond the travel raises the fault bit, as a PLC's soft limit would.
+  given move, registers that answer exception code 2 (illegal data address), a restart
+  at a given request (registers and stage back to their power-on state, connections
+  dropped or kept);
+* it answers as a strict PLC does (:class:`DeviceState`): exception code 2 for an
+  address no signal uses (or a request straddling one), 3 for a value out of its
+  register's range (a light beyond 0-100 %, a z target beyond the travel, an unknown
+  command; nothing is written), 11 for another unit id (:class:`_OneDevice`); a move
+  beyond the travel that still reaches the stage raises the fault bit (a soft limit).
 
 Addresses here are the 0-based addresses on the wire. The legacy pymodbus datastore
 (``ModbusDeviceContext`` with ``ModbusSequentialDataBlock(address, ...)``) puts a
