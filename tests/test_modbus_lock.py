@@ -75,7 +75,7 @@ def test_a_long_command_is_cut(monkeypatch: pytest.MonkeyPatch) -> None:
         StationLock.acquire("h", 1, 1)
     text = str(info.value)
     assert "(flexinspect run recipes/x.yaml recipes/x.yaml" in text
-    assert "..., since " in text
+    assert " ..., since " in text
 
 
 class StationLockHeld:

@@ -76,7 +76,8 @@ def _command() -> str:
         args[0] = "flexinspect"
     text = " ".join(args)
     if len(text) > _COMMAND_CHARS:
-        text = text[: _COMMAND_CHARS - 3].rstrip() + "..."
+        cut = text[: _COMMAND_CHARS - 4]
+        text = (cut.rsplit(" ", 1)[0] if " " in cut else cut) + " ..."
     return text
 
 
