@@ -71,8 +71,8 @@ def test_a_second_lock_is_refused_naming_the_holder(monkeypatch: pytest.MonkeyPa
 
 def test_a_long_command_is_cut(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(sys, "argv", ["/usr/bin/flexinspect", "run", *["recipes/x.yaml"] * 20])
-    with StationLockHeld("h", 1) as _, pytest.raises(HardwareError) as info:
-        StationLock.acquire("h", 1, 1)
+    with StationLockHeld("127.0.0.1", 1) as _, pytest.raises(HardwareError) as info:
+        StationLock.acquire("127.0.0.1", 1, 1)
     text = str(info.value)
     assert "(flexinspect run recipes/x.yaml recipes/x.yaml" in text
     assert " ..., since " in text
