@@ -73,3 +73,22 @@ def test_schema_station_is_json() -> None:
     import json
 
     assert "modbus" in json.loads(json.dumps(station_json_schema()))["properties"]
+
+
+@pytest.mark.parametrize(
+    ("flag", "message"),
+    [
+        (["--speed", "nan"], "--speed: must be a finite number > 0 (got nan)"),
+        (["--speed", "0"], "--speed: must be a finite number > 0 (got 0)"),
+        (["--backlash", "inf"], "--backlash: must be a finite number >= 0 (got inf)"),
+    ],
+)
+def test_serve_refuses_flags_that_are_not_finite(flag: list[str], message: str) -> None:
+    from click.testing import CliRunner
+
+    from flexinspect.errors import InputError
+
+    station = str(FIXTURES / "stations" / "sim-fig11.yaml")
+    result = CliRunner().invoke(station_group, ["serve", station, *flag])
+    assert isinstance(result.exception, InputError)
+    assert str(result.exception) == message

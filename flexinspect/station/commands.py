@@ -11,6 +11,7 @@ with a simulated z stage, until Ctrl-C or SIGTERM. Bad input raises
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -127,10 +128,10 @@ def serve_command(
     config, _ = load_station(station)
     if port is not None and not 0 <= port <= 65535:
         raise InputError(f"--port: {port} is not a TCP port (0-65535)")
-    if speed_mm_s <= 0:
-        raise InputError(f"--speed: must be > 0 (got {speed_mm_s:g})")
-    if backlash_mm < 0:
-        raise InputError(f"--backlash: must be >= 0 (got {backlash_mm:g})")
+    if not (math.isfinite(speed_mm_s) and speed_mm_s > 0):
+        raise InputError(f"--speed: must be a finite number > 0 (got {speed_mm_s:g})")
+    if not (math.isfinite(backlash_mm) and backlash_mm >= 0):
+        raise InputError(f"--backlash: must be a finite number >= 0 (got {backlash_mm:g})")
     faults = Faults(
         stall_after_moves=stall_after,
         fault_on_move=fault_on_move,
