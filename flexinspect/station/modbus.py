@@ -243,11 +243,15 @@ class ModbusLink:
             cfg = self.config
             self.lock = StationLock.acquire(cfg.host, cfg.port, cfg.device_id)
         attempts = self.config.retries + 1
-        for attempt in range(attempts):
-            if attempt:
-                time.sleep(self.config.retry_delay_s)
-            if self._open():
-                return
+        try:
+            for attempt in range(attempts):
+                if attempt:
+                    time.sleep(self.config.retry_delay_s)
+                if self._open():
+                    return
+        except BaseException:  # Ctrl-C while connecting: let the station go
+            self.release()
+            raise
         self.release()
         raise HardwareError(
             f"{self.endpoint}: cannot connect ({self._why_not()}) after {attempts} "
