@@ -197,14 +197,6 @@ def test_a_restart_mid_run_exits_3_with_the_report_and_lights_off(
     assert lights_after.is_off()
 
 
-def test_serve_takes_the_restart_options(tmp_path: Path) -> None:
-    result = CliRunner().invoke(
-        main, ["station", "serve", str(_station_file(tmp_path, 1502)), "--restart-at", "0"]
-    )
-    assert result.exit_code == 2
-    assert "--restart-at" in result.stderr
-
-
 def test_an_opencv_station_checks_the_device_before_each_grab(tmp_path: Path) -> None:
     """A camera that does not read the device back (OpenCV) is put behind the same
     check: a restart that kept the connection fails the grab before the frame."""

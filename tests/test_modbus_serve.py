@@ -78,12 +78,14 @@ def test_schema_station_is_json() -> None:
 @pytest.mark.parametrize(
     ("flag", "message"),
     [
-        (["--speed", "nan"], "--speed: must be a finite number > 0 (got nan)"),
-        (["--speed", "0"], "--speed: must be a finite number > 0 (got 0)"),
-        (["--backlash", "inf"], "--backlash: must be a finite number >= 0 (got inf)"),
+        (["--speed", "nan"], "--speed: expected a finite number (got nan)"),
+        (["--speed", "0"], "--speed: must be > 0 (got 0)"),
+        (["--backlash", "inf"], "--backlash: expected a finite number (got inf)"),
+        (["--restart-at", "0"], "--restart-at: must be a request number >= 1 (got 0)"),
+        (["--restart-at", "1.5"], "--restart-at: expected a whole number (got '1.5')"),
     ],
 )
-def test_serve_refuses_flags_that_are_not_finite(flag: list[str], message: str) -> None:
+def test_serve_refuses_bad_flags(flag: list[str], message: str) -> None:
     from click.testing import CliRunner
 
     from flexinspect.errors import InputError

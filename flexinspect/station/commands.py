@@ -11,7 +11,6 @@ with a simulated z stage, until Ctrl-C or SIGTERM. Bad input raises
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -91,10 +90,10 @@ def station_group() -> None:
 )
 @click.option(
     "--restart-at",
-    type=click.IntRange(min=1),
+    type=WHOLE,
     default=None,
     metavar="N",
-    help="Fault injection: the device restarts at request N (registers and stage back to "
+    help="Inject a fault: the device restarts at request N (registers and stage back to "
     "their power-on state) and drops every connection.",
 )
 @click.option(
@@ -128,10 +127,12 @@ def serve_command(
     config, _ = load_station(station)
     if port is not None and not 0 <= port <= 65535:
         raise InputError(f"--port: {port} is not a TCP port (0-65535)")
-    if not (math.isfinite(speed_mm_s) and speed_mm_s > 0):
-        raise InputError(f"--speed: must be a finite number > 0 (got {speed_mm_s:g})")
-    if not (math.isfinite(backlash_mm) and backlash_mm >= 0):
-        raise InputError(f"--backlash: must be a finite number >= 0 (got {backlash_mm:g})")
+    if speed_mm_s <= 0:
+        raise InputError(f"--speed: must be > 0 (got {speed_mm_s:g})")
+    if backlash_mm < 0:
+        raise InputError(f"--backlash: must be >= 0 (got {backlash_mm:g})")
+    if restart_at is not None and restart_at < 1:
+        raise InputError(f"--restart-at: must be a request number >= 1 (got {restart_at})")
     faults = Faults(
         stall_after_moves=stall_after,
         fault_on_move=fault_on_move,
