@@ -139,7 +139,7 @@ def test_a_run_past_the_station_deadline_stops_with_a_report(
     [
         ("timeout_s: 0", "modbus.timeout_s: Input should be greater than 0 (got 0)"),
         ("timeout_s: 61", "modbus.timeout_s: Input should be less than or equal to 60 (got 61)"),
-        ("timeout_s: .inf", "modbus.timeout_s: Input should be a finite number (got inf)"),
+        ("timeout_s: .inf", "3:14: modbus.timeout_s: expected a finite number (got .inf)"),
         ("retries: 11", "modbus.retries: Input should be less than or equal to 10 (got 11)"),
         ("retries: -1", "modbus.retries: Input should be greater than or equal to 0 (got -1)"),
         (
@@ -164,7 +164,7 @@ def test_a_run_past_the_station_deadline_stops_with_a_report(
         ),
         (
             "settle_lights_s: .nan",
-            "modbus.settle_lights_s: Input should be a finite number (got nan)",
+            "3:20: modbus.settle_lights_s: expected a finite number (got .nan)",
         ),
     ],
 )
@@ -175,7 +175,8 @@ def test_every_time_out_interval_and_retry_count_is_bounded(
     path.write_text(f"modbus:\n  map: default\n  {setting}\ncamera: {{replay: x}}\n")
     with pytest.raises(InputError) as info:
         load_station(path)
-    assert str(info.value) == f"{path}:3:3: {message}"
+    where = "" if message[0].isdigit() else "3:3: "  # a value's own place, else its key's
+    assert str(info.value) == f"{path}:{where}{message}"
 
 
 @pytest.mark.parametrize(
