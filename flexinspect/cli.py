@@ -11,6 +11,7 @@ SIGTERM, 129 SIGHUP). Every error is one line on stderr (``flexinspect: error: .
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 import traceback
@@ -578,6 +579,25 @@ def recipe() -> None:
     """Check recipes, one YAML file per chip family."""
 
 
+def _travel(text: str | None) -> tuple[float, float] | None:
+    from flexinspect.errors import InputError
+
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        lo = hi = float("nan")
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise InputError(f"--travel: expected LO,HI in mm with LO < HI, e.g. 0,10 (got {text!r})")
+    from flexinspect.recipe import RANGES
+
+    problem = RANGES["travel"].problem(hi - lo)
+    if problem is not None:
+        raise InputError(f"--travel: {text}: a span of {problem}")
+    return lo, hi
+
+
 @recipe.command("check")
 @click.argument(
     "recipes", metavar="RECIPE...", nargs=-1, required=True, type=click.Path(path_type=str)
@@ -585,46 +605,67 @@ def recipe() -> None:
 @click.option(
     "--layers",
     type=WHOLE,
-    default=3,
-    show_default=True,
     metavar="N",
-    help="The number of LED layers of the station.",
+    help="The number of LED layers of the station [default: 3, or the station file's].",
+)
+@click.option("--travel", "travel", metavar="LO,HI", help="The stage's z travel in mm.")
+@click.option(
+    "--pixel-size",
+    "pixel_size",
+    type=FINITE,
+    metavar="MM",
+    help="Object-side size of one pixel in mm.",
+)
+@click.option(
+    "--station",
+    "station",
+    metavar="STATION",
+    type=click.Path(path_type=str),
+    help="Take layers, travel, pixel size, saturation and field from a station file "
+    "(nothing is connected); the other options override it.",
 )
 @click.pass_context
-def recipe_check(ctx: click.Context, recipes: Sequence[str], layers: int) -> None:
-    """Validate RECIPE files and print every error with its place.
+def recipe_check(
+    ctx: click.Context,
+    recipes: Sequence[str],
+    layers: int | None,
+    travel: str | None,
+    pixel_size: float | None,
+    station: str | None,
+) -> None:
+    """Validate RECIPE files as `run` does before anything moves, and print every error
+    with its place.
 
     One line per error: file:line:col: field: message.
     """
-    from flexinspect.recipe import check_layers, load_recipe
-    from flexinspect.yamlio import DocumentError
+    from flexinspect.errors import InputError
+    from flexinspect.procedure import check_candidates
+    from flexinspect.recipe import check_recipe_files
+    from flexinspect.station.limits import StationLimits, station_limits
 
-    bad = 0
-    families: dict[str, str] = {}
-    for path in recipes:
-        try:
-            item = load_recipe(path)
-            check_layers(item, layers)
-        except DocumentError as exc:
-            bad += 1
-            for line in exc.messages:
-                click.echo(line, err=True)
-            continue
-        except FlexinspectError as exc:
-            bad += 1
-            click.echo(str(exc), err=True)
-            continue
-        if item.family in families:
-            bad += 1
-            click.echo(
-                f"{item.where('family')}: family: {item.family!r} is also the family of "
-                f"{families[item.family]}",
-                err=True,
-            )
-            continue
-        families[item.family] = path
-        click.echo(f"{path}: ok ({item.family}, sha256 {item.sha256[:12]})")
-    if bad:
+    limits = station_limits(station) if station is not None else StationLimits()
+    if layers is not None:
+        if layers < 1:
+            raise InputError(f"--layers: expected a number of LED layers >= 1 (got {layers})")
+        limits.n_layers = layers
+    limits.travel_mm = _travel(travel) or limits.travel_mm
+    if pixel_size is not None:
+        from flexinspect.recipe import RANGES
+
+        if not (math.isfinite(pixel_size) and pixel_size > 0):
+            raise InputError(f"--pixel-size: expected a size in mm > 0 (got {pixel_size:g})")
+        problem = RANGES["pixel_size"].problem(pixel_size)
+        if problem is not None:
+            raise InputError(f"--pixel-size: {problem}")
+        limits.pixel_size_mm = pixel_size
+    result = check_recipe_files(
+        list(recipes), limits, also=[lambda item: check_candidates(item, limits.n_layers)]
+    )
+    for line in result.errors:
+        click.echo(line, err=True)
+    for item in result.ok:
+        click.echo(f"{item.path}: ok ({item.family}, sha256 {item.sha256[:12]})")
+    if result.errors:
         ctx.exit(EXIT_INPUT)
 
 

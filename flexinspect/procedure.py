@@ -107,24 +107,7 @@ def match_recipe(blob: Blob, recipes: list[LoadedRecipe], pixel_size_mm: float) 
 
 def lead_geometry(recipe: Recipe) -> vl.LeadGeometry:
     """The nominal lead geometry of a recipe, for :mod:`flexinspect.vision.leads`."""
-    leads = recipe.inspection.leads
-    body = recipe.inspection.body
-    sil = recipe.silhouette
-    if body is not None:
-        body_length, body_width = body.length_mm.nom, body.width_mm.nom
-    elif leads.layout == "two-terminal":
-        body_length, body_width = sil.length_mm, sil.width_mm
-    else:
-        body_length, body_width = sil.width_mm, sil.length_mm - 2 * leads.length_mm.nom
-    return vl.LeadGeometry(
-        layout="two-terminal" if leads.layout == "two-terminal" else "dual",
-        per_side=leads.per_side,
-        pitch_mm=leads.pitch_mm.nom if leads.pitch_mm is not None else None,
-        lead_width_mm=leads.width_mm.nom,
-        lead_length_mm=leads.length_mm.nom,
-        body_length_mm=body_length,
-        body_width_mm=body_width,
-    )
+    return recipe.lead_geometry()
 
 
 #: The most light states one chip may try: every on/off state of six layers (3**6 - 1).
