@@ -633,10 +633,10 @@ def recipe_check(
     pixel_size: float | None,
     station: str | None,
 ) -> None:
-    """Validate RECIPE files as `run` does before anything moves, and print every error
-    with its place.
+    """Validate RECIPE files as run does before anything moves.
 
-    One line per error: file:line:col: field: message.
+    Prints every error with its place, one line per error: file:line:col: field:
+    message. With --travel, --pixel-size or --station, also what the station sets.
     """
     from flexinspect.errors import InputError
     from flexinspect.procedure import check_candidates

@@ -662,6 +662,19 @@ def _lead_problems(r: Recipe) -> list[tuple[Loc, str]]:
                     f"{_n(pitch.nom / 2)} mm",
                 )
             )
+    body = r.inspection.body
+    dual_row = pitch is not None and leads.layout == "dual" and leads.per_side > 1
+    if dual_row and pitch is not None and body is not None and not out:
+        row = (leads.per_side - 1) * pitch.nom + width.nom
+        if row > body.length_mm.hi:
+            out.append(
+                (
+                    ("inspection", "body", "length_mm"),
+                    f"the body ({_n(body.length_mm.hi)} mm at most) is shorter than its row of "
+                    f"{leads.per_side} leads ({_n(row)} mm: {leads.per_side - 1} x pitch + "
+                    "width); expected a body at least as long as the row",
+                )
+            )
     if pitch is not None and leads.layout == "dual" and leads.per_side == 1:
         out.append(
             (

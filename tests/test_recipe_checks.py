@@ -267,6 +267,12 @@ def test_a_pitch_in_another_unit_is_refused_where_it_is_written(
             "where neighbouring leads touch; expected max below pitch_mm.min",
         ),
         (
+            [("count: 8", "count: 14"), ("per_side: 4", "per_side: 7")],
+            "36:5: inspection.body.length_mm: the body (5 mm at most) is shorter than its row "
+            "of 7 leads (8.03 mm: 6 x pitch + width); expected a body at least as long as the "
+            "row",
+        ),
+        (
             [("max_offset_mm: 0.10", "max_offset_mm: 0.7")],
             "34:5: inspection.leads.max_offset_mm: 0.7 mm is half the pitch or more: a lead "
             "bent that far lies on its neighbour's place; expected less than 0.635 mm",

@@ -84,25 +84,29 @@ def test_soic_body_measured_on_the_silhouette(paper: Report) -> None:
 
 
 def test_an_soic14_with_an_soic8_body_fails_on_its_body_length(tmp_path: Path) -> None:
-    # A recipe copied from soic-8.yaml: silhouette and leads changed, the body forgotten.
-    recipe = write_recipe(
-        tmp_path,
-        "soic-8",
-        {
-            "family": "soic-14-copied",
-            "silhouette.length_mm": 8.65,
-            "silhouette.width_mm": 6.00,
-            "inspection.leads.count": 14,
-            "inspection.leads.per_side": 7,
-        },
-    )
+    # A recipe copied from soic-8.yaml: silhouette and leads changed, the body forgotten,
+    # is refused where the mistake is (recipe.py); one whose body is merely too short
+    # for the part (8.2 mm of 8.65, within what the silhouette allows) fails on it.
+    edit: dict[str, Any] = {
+        "family": "soic-14-copied",
+        "silhouette.length_mm": 8.65,
+        "silhouette.width_mm": 6.00,
+        "inspection.leads.count": 14,
+        "inspection.leads.per_side": 7,
+    }
+    copied = write_recipe(tmp_path, "soic-8", edit)
+    with pytest.raises(InputError, match=r"inspection\.body\.length_mm: the body \(5 mm at most\)"):
+        load_recipe(copied)
+    edit["silhouette.tolerance_mm"] = 0.5
+    edit["inspection.body.length_mm"] = {"min": 8.0, "nom": 8.2, "max": 8.4}
+    recipe = write_recipe(tmp_path, "soic-8", edit)
     report = run(tmp_path, SCENES / "inspect-unknown.yaml", [recipe])
     chip = next(c for c in report.chips if c.family == "soic-14-copied")
     assert chip.verdict == "fail"
     body = [f for f in chip.findings if f.check == "body_length"]
     assert len(body) == 1 and body[0].severity == "failure"
     assert body[0].measured == pytest.approx(8.65, abs=0.05)
-    assert (body[0].min, body[0].max, body[0].unit) == (4.8, 5.0, "mm")
+    assert (body[0].min, body[0].max, body[0].unit) == (8.0, 8.4, "mm")
 
 
 def test_silhouette_body_of_a_drawn_part() -> None:
@@ -268,8 +272,12 @@ def test_the_noise_floor_follows_the_frames_noise() -> None:
 
 
 def test_a_dim_focus_light_is_not_in_focus(tmp_path: Path) -> None:
-    # Light levels written as fractions (1.0 = 1 %): the leads hardly show.
-    recipe = write_recipe(tmp_path, "soic-8", {"autofocus.lights": {"leds": [1.0, 1.0, 1.0]}})
+    # Light levels written as fractions (1.0 = 1 %) are refused (recipe.py); a light
+    # nearly as dim (1.5 %) runs, and the leads hardly show.
+    fraction = write_recipe(tmp_path, "soic-8", {"autofocus.lights": {"leds": [1.0, 1.0, 1.0]}})
+    with pytest.raises(InputError, match="looks like a fraction"):
+        load_recipe(fraction)
+    recipe = write_recipe(tmp_path, "soic-8", {"autofocus.lights": {"leds": [1.5, 1.5, 1.5]}})
     report = run(tmp_path, SCENES / "small-three-parts.yaml", [recipe])
     soic = next(c for c in report.chips if c.family == "soic-8")
     assert soic.focus is not None and not soic.focus.focused
