@@ -233,10 +233,16 @@ def run_job(
                 sink = ChipImageWriter(
                     Path(images), pixel_size_mm=station.pixel_size_mm, recipes=recipes
                 )
-            from flexinspect.recipe import check_layers
+            from flexinspect.recipe import check_station
 
             for item in recipes:
-                check_layers(item, station.lights.n_layers)
+                check_station(
+                    item,
+                    n_layers=station.lights.n_layers,
+                    travel_mm=station.stage.travel_mm,
+                    pixel_size_mm=station.pixel_size_mm,
+                    saturation=station.saturation,
+                )
             procedure = Procedure(
                 station, recipes, progress=progress, chip_sink=sink, on_focused=on_focused
             )

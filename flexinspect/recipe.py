@@ -1028,6 +1028,10 @@ def _station_travel_problems(r: Recipe, station: tuple[float, float]) -> list[tu
     out: list[tuple[Loc, str]] = []
     cfg = r.autofocus
     slo, shi = station
+    if shi - slo < 1e-9:
+        # A stage of one z (a stack recorded at one z): focus is not searched, the chips
+        # are inspected where the stage is (with a note); no step has to fit.
+        return out
     said = f"the station's travel ({_n(slo)} .. {_n(shi)} mm)"
     if cfg.travel_mm is not None:
         lo, hi = cfg.travel_mm

@@ -357,3 +357,21 @@ def test_a_stack_of_one_z_is_inspected_there_with_a_note(tmp_path: Path) -> None
         assert (note.check, note.severity) == ("focus", "note")
         assert note.message.startswith("focus not searched: the stage has one z (0.2000 mm)")
         assert chip.verdict in ("pass", "fail")
+
+
+def test_focus_steps_too_large_for_the_station_are_refused_before_anything_moves(
+    tmp_path: Path,
+) -> None:
+    data = yaml.safe_load((SCENES / "small-three-parts.yaml").read_text())
+    data["stage"] = {"travel_mm": [0.0, 2.0], "start_z_mm": 0.0}
+    scene = tmp_path / "short-travel.yaml"
+    scene.write_text(yaml.safe_dump(data))
+    with pytest.raises(InputError) as err:
+        run(tmp_path, scene, [ROOT / "recipes" / "soic-8.yaml"])
+    assert re.search(
+        r"soic-8\.yaml:\d+:\d+: autofocus\.coarse_step_mm: 0\.8 mm is more than a quarter of "
+        r"the station's travel",
+        str(err.value),
+    ), str(err.value)
+    report = Report.model_validate_json((tmp_path / "report.json").read_text())
+    assert report.interrupted and report.segmentation is None and report.chips == []
