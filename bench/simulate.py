@@ -27,7 +27,7 @@ import numpy as np
 
 from flexinspect.sim.render import SceneRenderer
 from flexinspect.sim.scene import load_scene
-from flexinspect.station.lightstate import LightState
+from flexinspect.lightstate import LightState
 from flexinspect.station.simulated import SimulatedCamera, SimulatedStation
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -171,7 +171,7 @@ def _load_stack(path: str, *, strict: bool = False) -> Any:
 
 def _lights(text: str | None) -> Any:
     from flexinspect.errors import InputError
-    from flexinspect.station.lightstate import LightState
+    from flexinspect.lightstate import LightState
 
     if text is None:
         return None

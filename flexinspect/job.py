@@ -35,13 +35,13 @@ from flexinspect.fsio import (
     check_output_file,
     check_outputs,
 )
+from flexinspect.lightstate import LightState
 from flexinspect.procedure import Procedure, Progress
 from flexinspect.recipe import LoadedRecipe, load_recipes
 from flexinspect.record import start_recording
 from flexinspect.report import STDOUT, RecipeRef, Report, Source, Tool, write_report
 from flexinspect.stack import STACK_FILE, StackWriter
 from flexinspect.station.base import Station
-from flexinspect.station.lightstate import LightState
 
 if TYPE_CHECKING:
     from flexinspect.overlay import ChipImageWriter

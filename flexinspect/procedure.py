@@ -28,6 +28,7 @@ import numpy as np
 
 from flexinspect.errors import InputError
 from flexinspect.judge import focus_finding, judge_leads, split, verdict_of
+from flexinspect.lightstate import LightState
 from flexinspect.recipe import LoadedRecipe, Recipe
 from flexinspect.report import (
     BodyReport,
@@ -45,7 +46,6 @@ from flexinspect.report import (
     Summary,
 )
 from flexinspect.station.base import Station
-from flexinspect.station.lightstate import LightState
 from flexinspect.vision import autofocus as af
 from flexinspect.vision import leads as vl
 from flexinspect.vision.focus import crop_window

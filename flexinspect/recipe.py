@@ -42,8 +42,8 @@ from pydantic import (
 )
 
 from flexinspect.errors import InputError
+from flexinspect.lightstate import LightState
 from flexinspect.report import CHECKS
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.limits import StationLimits
 from flexinspect.vision.autofocus import DEFAULT_SEARCH, SEARCHES
 from flexinspect.vision.focus import DEFAULT_MEASURE, MEASURES

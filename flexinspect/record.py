@@ -30,9 +30,9 @@ from typing import Protocol
 
 import numpy as np
 
+from flexinspect.lightstate import LightState
 from flexinspect.stack import EXACT_Z_MM, StackWriter
 from flexinspect.station.base import Camera, Lights, Stage, Station
-from flexinspect.station.lightstate import LightState
 
 _Z_DECIMALS = 6
 REPORT_FILE = "report.json"

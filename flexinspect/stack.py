@@ -59,7 +59,7 @@ from flexinspect.images import (
     to_gray,
     write_image,
 )
-from flexinspect.station.lightstate import LightState
+from flexinspect.lightstate import LightState
 from flexinspect.yamlio import YamlDocument, load_yaml, validate
 
 __all__ = [  # read_image, to_gray and write_image live in flexinspect.images
@@ -651,7 +651,7 @@ class StackWriter:
     Examples
     --------
     >>> import numpy as np, tempfile
-    >>> from flexinspect.station.lightstate import LightState
+    >>> from flexinspect.lightstate import LightState
     >>> d = tempfile.mkdtemp()
     >>> with StackWriter(d, pixel_size_mm=0.05) as w:
     ...     _ = w.add(np.zeros((4, 6), np.uint8), 0.0, LightState(backlight=100))

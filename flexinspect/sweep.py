@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from flexinspect.errors import InputError, ReplayError
+from flexinspect.lightstate import LightState
 from flexinspect.stack import Stack
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.replay import replay_station
 from flexinspect.vision import autofocus as af
 from flexinspect.vision import focus as fm

@@ -20,11 +20,11 @@ from click.testing import CliRunner
 from flexinspect.cli import main
 from flexinspect.errors import HardwareError, InputError, Interrupted, exit_code_of_interrupt
 from flexinspect.job import describe_stop, run_job, stop_signals_raise
+from flexinspect.lightstate import LightState
 from flexinspect.procedure import Procedure
 from flexinspect.report import Report, Source
 from flexinspect.station import open as stations
 from flexinspect.station.base import Station
-from flexinspect.station.lightstate import LightState
 from tests.conftest import FIXTURES, ROOT
 
 RECIPES = [str(p) for p in sorted((ROOT / "recipes").glob("*.yaml"))]

@@ -17,8 +17,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from flexinspect.lightstate import LightState
 from flexinspect.sim.scene import parse_scene
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.simulated import SimulatedCamera, SimulatedStation
 from flexinspect.vision.leads import LeadGeometry, LeadMeasurement, lead_mask, measure_leads
 from flexinspect.vision.segment import segment

@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flexinspect.station.lightstate import BACKLIGHT, LightState, basis_sources, led_source
+from flexinspect.lightstate import BACKLIGHT, LightState, basis_sources, led_source
 
 levels = st.sampled_from([0.0, 25.0, 50.0, 100.0])
 

@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 from flexinspect.errors import HardwareError, InputError
+from flexinspect.lightstate import LightState
 from flexinspect.station.config import DEFAULT_RUN_DEADLINE_S, load_station
 from flexinspect.station.deadline import Deadline, with_deadline
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.modbus_server import running_server
 from flexinspect.station.open import open_replay, open_simulated, open_station_file
 from flexinspect.station.replay import replay_station

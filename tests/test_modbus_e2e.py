@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 
 from flexinspect.errors import HardwareError
+from flexinspect.lightstate import LightState
 from flexinspect.station.config import load_station
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.modbus_server import Faults, running_server
 from flexinspect.station.open import open_station_file
 from flexinspect.station.replay import replay_station

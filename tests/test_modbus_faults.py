@@ -13,8 +13,8 @@ from collections.abc import Iterator
 import pytest
 
 from flexinspect.errors import HardwareError
+from flexinspect.lightstate import LightState
 from flexinspect.station.config import ModbusConfig
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.modbus import ModbusLights, ModbusLink, ModbusStage
 
 from .modbus_alt import KINDS, Served, raw_client, serve

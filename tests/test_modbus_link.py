@@ -15,8 +15,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from flexinspect.errors import TravelError
+from flexinspect.lightstate import LightState
 from flexinspect.station.config import ModbusConfig, Signal
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.modbus import (
     ModbusLights,
     ModbusLink,

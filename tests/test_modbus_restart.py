@@ -15,9 +15,9 @@ from click.testing import CliRunner
 
 from flexinspect.cli import main
 from flexinspect.errors import HardwareError
+from flexinspect.lightstate import LightState
 from flexinspect.station.base import Station
 from flexinspect.station.config import load_station
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.modbus_server import Faults, RunningServer, running_server
 from flexinspect.station.open import open_station_file
 

@@ -20,10 +20,10 @@ from flexinspect.cli import main
 from flexinspect.errors import InputError
 from flexinspect.fsio import check_output_file, umask_mode, write_atomic
 from flexinspect.job import new_report
+from flexinspect.lightstate import LightState
 from flexinspect.recipe import load_recipes
 from flexinspect.report import ChipReport, FocusReport, Report, Source
 from flexinspect.stack import StackWriter
-from flexinspect.station.lightstate import LightState
 from tests.conftest import FIXTURES, ROOT
 
 RECIPE = ROOT / "recipes" / "soic-8.yaml"

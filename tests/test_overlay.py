@@ -17,6 +17,7 @@ import pytest
 
 from flexinspect.errors import InputError
 from flexinspect.job import run_job
+from flexinspect.lightstate import LightState
 from flexinspect.overlay import (
     GREEN,
     GREY,
@@ -46,7 +47,6 @@ from flexinspect.report import (
     Tool,
 )
 from flexinspect.stack import StackWriter
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.open import open_replay
 from flexinspect.vision.leads import (
     LeadGeometry,

@@ -13,11 +13,11 @@ from click.testing import CliRunner
 from flexinspect.cli import main
 from flexinspect.errors import HardwareError
 from flexinspect.job import run_job
+from flexinspect.lightstate import LightState
 from flexinspect.recipe import load_recipe
 from flexinspect.report import Report, Source
 from flexinspect.stack import StackWriter
 from flexinspect.station.base import Station
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.open import open_replay, open_simulated
 from tests.conftest import FIXTURES, ROOT
 

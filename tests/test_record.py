@@ -14,11 +14,11 @@ from click.testing import CliRunner
 
 from flexinspect.cli import main
 from flexinspect.errors import ReplayError
+from flexinspect.lightstate import LightState
 from flexinspect.record import basis_states, recipe_drift, recorded_tolerance_mm
 from flexinspect.report import ReplayReport, Report
 from flexinspect.stack import EXACT_Z_MM, open_stack
 from flexinspect.station.base import MemoryStage
-from flexinspect.station.lightstate import LightState
 from tests.conftest import FIXTURES, ROOT
 
 RECIPES = [str(p) for p in sorted((ROOT / "recipes").glob("*.yaml"))]

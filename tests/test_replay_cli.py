@@ -13,8 +13,8 @@ import pytest
 from click.testing import CliRunner
 
 from flexinspect.cli import main
+from flexinspect.lightstate import LightState
 from flexinspect.stack import write_image, write_stack
-from flexinspect.station.lightstate import LightState
 from tests.conftest import ROOT, TWO_HEIGHTS
 
 RECIPE = str(ROOT / "recipes" / "soic-8.yaml")

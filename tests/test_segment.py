@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from flexinspect.lightstate import LightState
 from flexinspect.sim.scene import parse_scene
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.simulated import SimulatedCamera, SimulatedStation
 from flexinspect.vision.leads import LeadGeometry, measure_leads
 from flexinspect.vision.segment import reading_order, segment, threshold_level

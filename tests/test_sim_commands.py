@@ -9,10 +9,10 @@ import pytest
 from click.testing import CliRunner
 
 from flexinspect.errors import FlexinspectError
+from flexinspect.lightstate import LightState
 from flexinspect.sim.commands import scene_json_schema, simulate_command
 from flexinspect.sim.simulate import parse_states, parse_z_range
 from flexinspect.stack import open_stack
-from flexinspect.station.lightstate import LightState
 
 SCENE = """\
 camera: {image_size: [96, 64], pixel_size_mm: 0.06}

@@ -8,12 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
+from flexinspect.lightstate import LightState
 from flexinspect.sim.defocus import defocus, height_layers
 from flexinspect.sim.render import SceneRenderer
 from flexinspect.sim.scene import load_scene, parse_scene
 from flexinspect.sim.sensor import Sensor
 from flexinspect.sim.truth import scene_truth
-from flexinspect.station.lightstate import LightState
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = ROOT / "fixtures" / "scenes" / "small-three-parts.yaml"

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from flexinspect.errors import InputError
-from flexinspect.sim.geometry import build_part, envelope_half_extents, lead_count
+from flexinspect.sim.geometry import build_part
 from flexinspect.sim.parts import CanFamily, ChipFamily, GullWingFamily, default_library
-from flexinspect.sim.scene import load_scene, scene_json_schema
+from flexinspect.sim.scene import envelope_half_extents, lead_count, load_scene, scene_json_schema
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "fixtures" / "scenes"

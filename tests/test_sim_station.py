@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from flexinspect.errors import InputError, TravelError
+from flexinspect.lightstate import LightState
 from flexinspect.sim.scene import parse_scene
 from flexinspect.station.base import Camera, Lights, Stage, Station
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.simulated import (
     SimulatedCamera,
     SimulatedLights,

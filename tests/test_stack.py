@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flexinspect.errors import InputError, ReplayError, TravelError
+from flexinspect.lightstate import LightState
 from flexinspect.stack import (
     FORMAT,
     Answer,
@@ -22,7 +23,6 @@ from flexinspect.stack import (
     write_stack,
 )
 from flexinspect.station.base import ReplayCounts, fixed_z_mm
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.replay import replay_station
 
 ALL_ON = LightState.all_leds(3)

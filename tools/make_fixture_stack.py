@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from flexinspect.stack import StackWriter
-from flexinspect.station.lightstate import LightState
+from flexinspect.lightstate import LightState
 
 ROOT = Path(__file__).resolve().parent.parent
 

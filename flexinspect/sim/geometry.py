@@ -30,6 +30,7 @@ from flexinspect.sim.scene import (
     LeadWidth,
     MissingLead,
     PartPlacement,
+    envelope_half_extents,
 )
 
 _MAX_SLOPE = 6.0  # tan of the steepest facet the profiles produce (80.5 degrees)
@@ -187,36 +188,6 @@ class PartGeometry:
     def focus_height_mm(self) -> float:
         """Height above the part's seat of the surface the part is focused on."""
         return self.lead_plane_mm if self.focus == "leads" else self.top_mm
-
-
-def lead_count(family: Family) -> int:
-    """Nominal number of leads (terminals) of a family."""
-    if isinstance(family, GullWingFamily):
-        return 2 * family.leads.per_side
-    return 2
-
-
-def envelope_half_extents(family: Family, defects: Sequence[Defect] = ()) -> tuple[float, float]:
-    """Half length and half width (u, v) of the rectangle holding the part and its leads."""
-    if isinstance(family, GullWingFamily):
-        ld = family.leads
-        n = ld.per_side
-        row = ld.pitch_mm * (n - 1) / 2 + ld.width_mm / 2
-        extra = 0.0
-        for d in defects:
-            if isinstance(d, BentLead):
-                extra = max(extra, abs(d.offset_mm))
-            elif isinstance(d, LeadWidth):
-                extra = max(extra, (d.width_mm - ld.width_mm) / 2)
-        return max(family.body.length_mm / 2, row + extra), ld.span_mm / 2
-    if isinstance(family, ChipFamily):
-        wide = max(
-            [family.body.width_mm / 2]
-            + [d.width_mm / 2 for d in defects if isinstance(d, LeadWidth)]
-        )
-        return family.body.length_mm / 2, wide
-    half = family.base.size_mm / 2
-    return half + family.terminals.protrusion_mm, half
 
 
 def build_part(name: str, family: Family, defects: Sequence[Defect] = ()) -> PartGeometry:

@@ -2,7 +2,7 @@
 
 Light transport is linear, so the renderer shades each *basis source* once (backlight;
 LED layer k clear; layer k diffused; projector: the names of
-:func:`flexinspect.station.lightstate.basis_sources`) at level 100 %, defocuses it for
+:func:`flexinspect.lightstate.basis_sources`) at level 100 %, defocuses it for
 the z asked (per height layer, :mod:`flexinspect.sim.defocus`), caches the result, and
 composes any light state as ``sum_i w_i * basis_i`` with the weights of
 :meth:`LightState.source_weights`. The sensor (noise, black level, quantisation,
@@ -31,11 +31,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from flexinspect.lightstate import BACKLIGHT, PROJECTOR, LightState, basis_sources
 from flexinspect.sim.defocus import blur_sigma_px, defocus, focal_height, height_layers
 from flexinspect.sim.geometry import PartGeometry, SceneRasters, build_part, rasterize
 from flexinspect.sim.optics import ring_sources, shade
 from flexinspect.sim.scene import Scene
-from flexinspect.station.lightstate import BACKLIGHT, PROJECTOR, LightState, basis_sources
 
 _COARSE = 8
 _DEFAULT_CACHE_BYTES = 512 * 2**20

@@ -15,6 +15,7 @@ image centre.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -23,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from flexinspect.errors import InputError
 from flexinspect.sim.parts import (
     CanFamily,
+    ChipFamily,
     Family,
     GullWingFamily,
     Library,
@@ -399,6 +401,36 @@ def _check_optics(scene: Scene, doc: YamlDocument | None) -> None:
             )
 
 
+def lead_count(family: Family) -> int:
+    """Nominal number of leads (terminals) of a family."""
+    if isinstance(family, GullWingFamily):
+        return 2 * family.leads.per_side
+    return 2
+
+
+def envelope_half_extents(family: Family, defects: Sequence[Defect] = ()) -> tuple[float, float]:
+    """Half length and half width (u, v) of the rectangle holding the part and its leads."""
+    if isinstance(family, GullWingFamily):
+        ld = family.leads
+        n = ld.per_side
+        row = ld.pitch_mm * (n - 1) / 2 + ld.width_mm / 2
+        extra = 0.0
+        for d in defects:
+            if isinstance(d, BentLead):
+                extra = max(extra, abs(d.offset_mm))
+            elif isinstance(d, LeadWidth):
+                extra = max(extra, (d.width_mm - ld.width_mm) / 2)
+        return max(family.body.length_mm / 2, row + extra), ld.span_mm / 2
+    if isinstance(family, ChipFamily):
+        wide = max(
+            [family.body.width_mm / 2]
+            + [d.width_mm / 2 for d in defects if isinstance(d, LeadWidth)]
+        )
+        return family.body.length_mm / 2, wide
+    half = family.base.size_mm / 2
+    return half + family.terminals.protrusion_mm, half
+
+
 def part_top(scene: Scene, part: PartPlacement) -> float:
     """Height of the part's highest point above the stage surface, in mm."""
     fam = scene.library().families.get(part.family)
@@ -409,8 +441,6 @@ def part_top(scene: Scene, part: PartPlacement) -> float:
 
 
 def _check_defects(family: Family, part: PartPlacement, i: int, doc: YamlDocument | None) -> None:
-    from flexinspect.sim.geometry import lead_count
-
     n = lead_count(family)
     for k, d in enumerate(part.defects):
         lead = getattr(d, "lead", None)
@@ -436,8 +466,6 @@ def _check_defects(family: Family, part: PartPlacement, i: int, doc: YamlDocumen
 
 def footprint_corners(family: Family, part: PartPlacement) -> list[tuple[float, float]]:
     """The stage (x, y) corners of the rectangle that holds the part, leads included."""
-    from flexinspect.sim.geometry import envelope_half_extents
-
     hu, hv = envelope_half_extents(family, part.defects)
     x, y, rot = part.pose
     c, s = math.cos(math.radians(rot)), math.sin(math.radians(rot))

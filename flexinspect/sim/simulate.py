@@ -7,8 +7,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from flexinspect.errors import InputError
+from flexinspect.lightstate import BACKLIGHT, PROJECTOR, LightState, basis_sources
 from flexinspect.sim.scene import Scene, load_scene
-from flexinspect.station.lightstate import BACKLIGHT, PROJECTOR, LightState, basis_sources
 
 MAX_FRAMES = 100_000
 
@@ -110,9 +110,10 @@ def simulate_stack(
     states. The stack carries the scene's truth. ``progress(n)`` is called after each
     frame with the number of frames just written (1). Returns the ``stack.yaml`` path.
     """
+    from flexinspect.sim.render import SceneRenderer
+    from flexinspect.sim.sensor import Sensor
     from flexinspect.sim.truth import scene_truth
     from flexinspect.stack import StackWriter
-    from flexinspect.station.simulated import SimulatedCamera, SimulatedStation
 
     if not isinstance(scene, Scene):
         scene, _ = load_scene(scene)
@@ -120,9 +121,8 @@ def simulate_stack(
     check_z_values(scene, zs)
     n_layers = len(scene.illumination.layers)
     todo = list(states) if states is not None else parse_states(["basis"], n_layers)
-    station = SimulatedStation.from_scene(scene, noise=noise)
-    camera = station.camera
-    assert isinstance(camera, SimulatedCamera)
+    renderer = SceneRenderer(scene)
+    sensor = Sensor(scene.sensor, noise=noise)
     start = scene.stage.start_z_mm if min(zs) <= scene.stage.start_z_mm <= max(zs) else None
     with StackWriter(
         out,
@@ -134,8 +134,8 @@ def simulate_stack(
     ) as writer:
         for z in zs:
             for state in todo:
-                writer.add(camera.render(state, z), z, state)
+                writer.add(sensor.expose(renderer.compose(state, z)), z, state)
                 if progress is not None:
                     progress(1)
-        writer.set_truth(scene_truth(camera.renderer))
+        writer.set_truth(scene_truth(renderer))
     return Path(out) / "stack.yaml"

@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from flexinspect.sim.geometry import lead_count, stage_to_pixel
+from flexinspect.sim.geometry import stage_to_pixel
 from flexinspect.sim.render import SceneRenderer
+from flexinspect.sim.scene import lead_count
 
 
 def _r(x: float, nd: int = 4) -> float:

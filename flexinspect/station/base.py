@@ -16,7 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from flexinspect.errors import InputError, TravelError
-from flexinspect.station.lightstate import LightState
+from flexinspect.lightstate import LightState
 
 
 @runtime_checkable

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from flexinspect.errors import HardwareError
+from flexinspect.lightstate import LightState
 from flexinspect.station.base import Station
 from flexinspect.station.config import DEFAULT_RUN_DEADLINE_S
-from flexinspect.station.lightstate import LightState
 
 
 class Deadline:

@@ -50,6 +50,7 @@ from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
 from flexinspect.errors import HardwareError, InputError, TravelError
+from flexinspect.lightstate import LightState
 from flexinspect.station.base import Station
 from flexinspect.station.config import (
     BIT_TABLES,
@@ -60,7 +61,6 @@ from flexinspect.station.config import (
     Signal,
     StationConfig,
 )
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.lock import StationLock
 
 log = logging.getLogger(__name__)

@@ -52,6 +52,7 @@ from pymodbus.simulator import DataType, SimData, SimDevice
 from pymodbus.simulator.simcore import SimCore
 
 from flexinspect.errors import HardwareError, InputError
+from flexinspect.lightstate import LightState
 from flexinspect.station.config import (
     BIT_TABLES,
     ModbusConfig,
@@ -59,7 +60,6 @@ from flexinspect.station.config import (
     Signal,
     StationConfig,
 )
-from flexinspect.station.lightstate import LightState
 from flexinspect.station.modbus import decode, encode
 
 log = logging.getLogger(__name__)

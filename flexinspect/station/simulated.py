@@ -28,12 +28,12 @@ from typing import Any
 
 import numpy as np
 
+from flexinspect.lightstate import LightState
 from flexinspect.sim.render import SceneRenderer
 from flexinspect.sim.scene import Scene, StageModel, load_scene
 from flexinspect.sim.sensor import Sensor
 from flexinspect.sim.truth import scene_truth
 from flexinspect.station.base import MemoryLights, MemoryStage, Station, where_station_is
-from flexinspect.station.lightstate import LightState
 
 
 class SimulatedLights(MemoryLights):
