@@ -31,8 +31,8 @@ import cv2
 import numpy as np
 from skimage.filters import threshold_isodata
 
-from flexinspect.sim.scene import parse_scene
 from flexinspect.lightstate import LightState
+from flexinspect.sim.scene import parse_scene
 from flexinspect.station.simulated import SimulatedCamera, SimulatedStation
 from flexinspect.vision.leads import LeadGeometry, measure_leads
 from flexinspect.vision.segment import segment

@@ -25,9 +25,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from flexinspect.lightstate import LightState
 from flexinspect.sim.render import SceneRenderer
 from flexinspect.sim.scene import load_scene
-from flexinspect.lightstate import LightState
 from flexinspect.station.simulated import SimulatedCamera, SimulatedStation
 
 ROOT = Path(__file__).resolve().parent.parent

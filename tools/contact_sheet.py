@@ -20,10 +20,10 @@ import cv2
 import numpy as np
 
 from flexinspect.errors import FlexinspectError
+from flexinspect.lightstate import LightState, basis_sources
 from flexinspect.overlay import draw_label
 from flexinspect.sim.scene import load_scene
 from flexinspect.sim.simulate import basis_state, simulate_stack
-from flexinspect.lightstate import LightState, basis_sources
 
 ROOT = Path(__file__).resolve().parent.parent
 TILE_WIDTH = 640

@@ -23,8 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from flexinspect.stack import StackWriter
 from flexinspect.lightstate import LightState
+from flexinspect.stack import StackWriter
 
 ROOT = Path(__file__).resolve().parent.parent
 
