@@ -73,7 +73,7 @@ parts: [{{family: soic-8, x_mm: {dx:.6f}, y_mm: {dy:.6f}, rotation_deg: {rot:.6f
 """
     )
     station = SimulatedStation.from_scene(scene, noise=True, cache_bytes=64 * 2**20)
-    truth: dict[str, Any] = station.meta["truth"]["parts"][0]  # type: ignore[index]
+    truth: dict[str, Any] = station.truth["parts"][0]  # type: ignore[index]
     camera = station.camera
     assert isinstance(camera, SimulatedCamera)
     z = float(truth["lead_plane_z_mm"])

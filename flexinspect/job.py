@@ -263,8 +263,7 @@ def run_job(
         station.close()
         if writer is not None and writer.frames:
             try:
-                truth = station.meta.get("truth")
-                writer.set_truth(truth if isinstance(truth, dict) else None)
+                writer.set_truth(station.truth)
                 writer.close()
             except Exception as exc:
                 cleanup = exc

@@ -46,6 +46,7 @@ from flexinspect.report import (
     Summary,
 )
 from flexinspect.station.base import Station
+from flexinspect.station.instrumented import InstrumentedStation
 from flexinspect.vision import autofocus as af
 from flexinspect.vision import leads as vl
 from flexinspect.vision.focus import crop_window
@@ -154,48 +155,18 @@ class Procedure:
         for item in recipes:
             check_candidates(item, station.lights.n_layers)
         self.station = station
+        #: the station as the steps see it: counted and timed around it
+        self.io = InstrumentedStation(station)
         self.recipes = recipes
         self.progress = progress or (lambda _line: None)
         self.chip_sink = chip_sink
         self.on_focused = on_focused
         #: time in the image kernels (segmentation, focus measures, eq. 17, leads)
         self.kernel_s: dict[str, float] = {}
-        #: time waiting for the station (grabs, moves, light changes)
-        self.station_s: dict[str, float] = {}
-        self._grabs = 0
         self._shape: tuple[int, int] | None = None
         #: the segmentation (backlight) frame: the silhouettes the body is measured on,
         #: and the picture of the field
         self.segmentation_image: np.ndarray | None = None
-
-    # -- the station, counted -----------------------------------------------------------
-
-    def _grab(self) -> np.ndarray:
-        self._grabs += 1
-        t = time.perf_counter()
-        try:
-            return self.station.camera.grab()
-        finally:
-            self._station_time("grab", t)
-
-    def _apply(self, state: LightState) -> None:
-        if state != self.station.lights.state:
-            t = time.perf_counter()
-            try:
-                self.station.lights.apply(state)
-            finally:
-                self._station_time("lights", t)
-
-    def _round_trips(self) -> int | None:
-        """Requests sent to the station's controller so far, when it counts them."""
-        counter = self.station.meta.get("round_trips")
-        return int(counter()) if callable(counter) else None
-
-    def _station_time(self, what: str, t0: float) -> None:
-        self.station_s[what] = self.station_s.get(what, 0.0) + time.perf_counter() - t0
-
-    def _station_total(self) -> float:
-        return sum(self.station_s.values())
 
     # -- the run ------------------------------------------------------------------------
 
@@ -227,7 +198,7 @@ class Procedure:
         durations["procedure"] = time.perf_counter() - t0
         report.profile_s = {
             "kernels": dict(self.kernel_s),
-            "station": dict(self.station_s),
+            "station": dict(self.io.seconds),
         }
         report.summary = Summary.of(report.chips)
         return report
@@ -247,10 +218,10 @@ class Procedure:
     def _segment(self, report: Report) -> list[Blob]:
         seg = self.recipes[0].recipe.segmentation
         ps = self.station.pixel_size_mm
-        self._apply(seg.lights)
+        self.io.lights.apply(seg.lights)
         if seg.z_mm is not None:
-            self.station.stage.move_z(seg.z_mm)
-        image = self._grab()
+            self.io.stage.move_z(seg.z_mm)
+        image = self.io.camera.grab()
         self.segmentation_image = image
         self._shape = (int(image.shape[0]), int(image.shape[1]))
         min_area = min(r.recipe.segmentation.min_area_mm2 for r in self.recipes)
@@ -284,10 +255,7 @@ class Procedure:
 
     def _chip(self, k: int, n: int, blob: Blob) -> ChipArtifacts:
         ps = self.station.pixel_size_mm
-        grabs0 = self._grabs
-        trips0 = self._round_trips()
-        replay = self.station.replay_counts  # how a replayed stack answers (or None)
-        replay0 = replay() if replay is not None else None
+        before = self.io.tally()
         match = match_recipe(blob, self.recipes, ps)
         chip = ChipReport(
             id=k,
@@ -320,11 +288,11 @@ class Procedure:
             )
         else:
             self._inspect_chip(art, blob, match.recipe)
-        chip.acquisitions = self._grabs - grabs0
-        if trips0 is not None:
-            chip.round_trips = (self._round_trips() or 0) - trips0
-        if replay is not None and replay0 is not None:
-            chip.replay = ReplayReport(**asdict(replay() - replay0))
+        cost = self.io.tally() - before
+        chip.acquisitions = cost.grabs
+        chip.round_trips = cost.round_trips
+        if cost.replay is not None:
+            chip.replay = ReplayReport(**asdict(cost.replay))
         return art
 
     def _inspect_chip(self, art: ChipArtifacts, blob: Blob, item: LoadedRecipe) -> None:
@@ -460,8 +428,8 @@ class Procedure:
 
     def _focus(self, recipe: Recipe, window: tuple[int, int, int, int]) -> af.FocusResult:
         cfg = recipe.autofocus
-        stage = self.station.stage
-        self._apply(cfg.lights)
+        stage = self.io.stage
+        self.io.lights.apply(cfg.lights)
         travel = cfg.travel_mm or stage.travel_mm
         lo, hi = stage.travel_mm
         travel = (max(travel[0], lo), min(travel[1], hi))
@@ -469,12 +437,11 @@ class Procedure:
             return _fixed_focus(stage.z_mm, cfg.measure)
         start = cfg.start_mm if cfg.start_mm is not None else stage.z_mm
         start = min(max(start, travel[0]), travel[1])
-        camera = _CountingCamera(self)
         t = time.perf_counter()
-        station0 = self._station_total()
+        station0 = self.io.tally().station_s
         result = af.autofocus(
-            _TimedStage(self),
-            camera,
+            stage,
+            self.io.camera,
             search=cfg.search,
             measure=cfg.measure,
             window=window,
@@ -484,7 +451,7 @@ class Procedure:
             travel_mm=travel,
             max_acquisitions=cfg.max_acquisitions,
         )
-        spent = time.perf_counter() - t - (self._station_total() - station0)
+        spent = time.perf_counter() - t - (self.io.tally().station_s - station0)
         self.kernel_s["focus"] = self.kernel_s.get("focus", 0.0) + spent
         if self.on_focused is not None:
             self.on_focused(result.z_mm)
@@ -516,8 +483,8 @@ class Procedure:
         # Only the window of each candidate is kept (a window is about 1 % of a frame).
         scored: list[tuple[float, LightState, np.ndarray, CandidateReport]] = []
         for state in cfg.states(self.station.lights.n_layers):
-            self._apply(state)
-            crop = np.array(crop_window(self._grab(), window))
+            self.io.lights.apply(state)
+            crop = np.array(crop_window(self.io.camera.grab(), window))
             t = time.perf_counter()
             q = binarization_quality(crop, mask, w=cfg.w, full_scale=self.station.saturation)
             self.kernel_s["illumination"] = (
@@ -584,39 +551,6 @@ def _fixed_focus(z_mm: float, measure: str) -> af.FocusResult:
         reason=f"focus not searched: the stage has one z ({z_mm:.4f} mm); inspected there",
         peak_value=float("nan"),
     )
-
-
-class _CountingCamera:
-    """The station's camera, counted and timed by the procedure."""
-
-    def __init__(self, procedure: Procedure) -> None:
-        self._procedure = procedure
-
-    def grab(self) -> np.ndarray:
-        return self._procedure._grab()
-
-
-class _TimedStage:
-    """The station's stage, its moves timed by the procedure."""
-
-    def __init__(self, procedure: Procedure) -> None:
-        self._procedure = procedure
-        self._stage = procedure.station.stage
-
-    @property
-    def z_mm(self) -> float:
-        return self._stage.z_mm
-
-    @property
-    def travel_mm(self) -> tuple[float, float]:
-        return self._stage.travel_mm
-
-    def move_z(self, z_mm: float) -> float:
-        t = time.perf_counter()
-        try:
-            return self._stage.move_z(z_mm)
-        finally:
-            self._procedure._station_time("move", t)
 
 
 def leads_report(recipe: Recipe, m: Any) -> LeadsReport:

@@ -97,7 +97,7 @@ def test_the_procedure_knows_no_backend() -> None:
         (m, t)
         for m, t in _imports_from("flexinspect.procedure")
         if t.startswith(("flexinspect.station.", "flexinspect.sim"))
-        and t != "flexinspect.station.base"
+        and t not in ("flexinspect.station.base", "flexinspect.station.instrumented")
     }
     assert backends == set()
 

@@ -53,7 +53,7 @@ parts: [{{family: {family}, x_mm: {dx}, y_mm: {dy}, rotation_deg: {rotation},
 """
     )
     station = SimulatedStation.from_scene(scene, noise=noise)
-    truth = station.meta["truth"]["parts"][0]
+    truth = station.truth["parts"][0]
     camera = station.camera
     assert isinstance(camera, SimulatedCamera)
     z = truth["lead_plane_z_mm"]

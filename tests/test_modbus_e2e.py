@@ -51,9 +51,9 @@ def test_autofocus_and_lights_over_tcp_with_a_simulated_camera(tmp_path: Path) -
     with running_server(config, config_dir=tmp_path, speed_mm_s=200.0) as server:
         station = open_station_file(_sim_station(tmp_path, server.port))
         try:
-            trips = station.meta["round_trips"]
+            trips = station.round_trips
             assert callable(trips)
-            truth = station.meta["truth"]["parts"]  # type: ignore[index]
+            truth = station.truth["parts"]  # type: ignore[index]
             chip = next(p for p in truth if p["id"] == "chip")
             station.lights.apply(LightState.all_leds(3))
             assert server.state.lights() == LightState.all_leds(3)

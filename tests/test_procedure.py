@@ -51,7 +51,7 @@ def pair(report: Report, truth: list[dict[str, Any]]) -> list[tuple[Any, dict[st
 @pytest.fixture(scope="module")
 def good(tmp_path_factory: pytest.TempPathFactory) -> tuple[Report, int, list[dict[str, Any]]]:
     report, code, station = run_scene(tmp_path_factory.mktemp("good"), "inspect-good.yaml")
-    return report, code, station.meta["truth"]["parts"]
+    return report, code, station.truth["parts"]
 
 
 @pytest.fixture(scope="module")

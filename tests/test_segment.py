@@ -214,7 +214,7 @@ parts: [{{family: {family}, x_mm: 0.013, y_mm: -0.021, rotation_deg: {rotation}}
 """
     )
     station = SimulatedStation.from_scene(scene, noise=True)
-    truth = station.meta["truth"]["parts"][0]
+    truth = station.truth["parts"][0]
     camera = station.camera
     assert isinstance(camera, SimulatedCamera)
     z = truth["lead_plane_z_mm"]

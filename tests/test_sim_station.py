@@ -114,7 +114,7 @@ def test_basis_images_are_cached_per_z() -> None:
 
 def test_truth_in_meta() -> None:
     station = SimulatedStation.from_scene(SMALL)
-    truth = station.meta["truth"]
+    truth = station.truth
     assert isinstance(truth, dict)
     families = [p["family"] for p in truth["parts"]]
     assert families == ["alcap-6.3", "soic-8", "chip-1206"]

@@ -209,8 +209,14 @@ class ReplayCounts:
 class Station:
     """Lights, stage and camera of one station, plus what is known of its optics.
 
-    ``replay_counts``, on a station whose camera answers from a recorded stack, reads
-    how the stack answered the grabs so far (:class:`ReplayCounts`).
+    What the pipeline reads of a station is typed: ``saturation`` (the camera's full
+    scale) and ``black_level`` (its offset, DN); ``replay_counts``, on a station whose
+    camera answers from a recorded stack, reads how the stack answered the grabs so far
+    (:class:`ReplayCounts`); ``round_trips``, on a station that talks to a controller,
+    reads the requests sent so far; ``truth`` is the ground truth of a simulated scene
+    or a stack that carries one (recordings keep it; the procedure never reads it).
+    ``meta`` holds what a backend tells people (its kind, endpoint, link): diagnostics
+    that no step of the pipeline reads.
     """
 
     lights: Lights
@@ -221,6 +227,9 @@ class Station:
     saturation: float = 255.0
     meta: dict[str, object] = field(default_factory=dict)
     replay_counts: Callable[[], ReplayCounts] | None = None
+    round_trips: Callable[[], int] | None = None
+    black_level: float = 0.0
+    truth: dict[str, Any] | None = None
 
     def close(self) -> None:
         """Release the backends (best effort: never raises)."""

@@ -917,13 +917,15 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
 
     Connects, switches the lights off, homes the stage when ``home_on_open``, and
     returns a :class:`Station` whose ``close()`` switches the lights off (best effort)
-    and closes the connection. ``meta["round_trips"]`` is a function returning the
+    and closes the connection. ``round_trips`` is a function returning the
     round trips so far; ``meta["link"]`` the :class:`ModbusLink`.
     """
     config_dir = Path(config_dir)
     mb = config.modbus
     cam = config.camera
     meta: dict[str, object] = {"backend": "modbus", "camera": cam.kind}
+    black_level: float = 0.0
+    truth: dict[str, Any] | None = None
     stack = renderer = None
     travel = mb.travel_mm
     pixel_size = config.pixel_size_mm
@@ -937,7 +939,8 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
         travel = travel or stack.z_range
         pixel_size = pixel_size or stack.pixel_size_mm
         saturation = saturation or stack.saturation
-        meta.update(stack=str(stack.directory), black_level=stack.black_level)
+        meta.update(stack=str(stack.directory))
+        black_level, truth = float(stack.black_level), stack.truth
     elif cam.simulated is not None:
         from flexinspect.sim.render import SceneRenderer
         from flexinspect.sim.scene import load_scene
@@ -954,12 +957,8 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
         travel = travel or scene.stage.travel_mm
         pixel_size = pixel_size or scene.camera.pixel_size_mm
         saturation = saturation or scene.sensor.saturation_value
-        meta.update(
-            scene=str(scene_path),
-            black_level=scene.sensor.black_level,
-            bit_depth=scene.sensor.bit_depth,
-            truth=scene_truth(renderer),
-        )
+        meta.update(scene=str(scene_path), bit_depth=scene.sensor.bit_depth)
+        black_level, truth = float(scene.sensor.black_level), scene_truth(renderer)
     assert travel is not None and pixel_size is not None  # StationConfig checked opencv
     for name in ("z_target", "z_actual"):
         sig = getattr(mb.map, name)
@@ -1032,7 +1031,6 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
         endpoint=f"{mb.host}:{mb.port}",
         device_id=mb.device_id,
         link=link,
-        round_trips=lambda: link.round_trips,
         lights_restored=lambda: lights.restored,
     )
     return Station(
@@ -1044,4 +1042,7 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
         saturation=float(saturation or 255.0),
         meta=meta,
         replay_counts=camera.counts if stack is not None else None,
+        round_trips=lambda: link.round_trips,
+        black_level=black_level,
+        truth=truth,
     )

@@ -100,6 +100,8 @@ def replay_station(stack: Stack | str | Path, *, strict: bool | None = None) -> 
         pixel_size_mm=stack.pixel_size_mm,
         name=f"replay:{stack.directory}",
         saturation=stack.saturation,
-        meta={"stack": str(stack.directory)},
+        meta={"backend": "replay", "stack": str(stack.directory)},
         replay_counts=camera.counts,
+        black_level=float(stack.black_level),
+        truth=stack.truth,
     )

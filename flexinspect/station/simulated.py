@@ -132,8 +132,8 @@ class SimulatedStation:
             meta={
                 "backend": "simulated",
                 "scene": source,
-                "black_level": model.sensor.black_level,
                 "bit_depth": model.sensor.bit_depth,
-                "truth": scene_truth(renderer),
             },
+            black_level=float(model.sensor.black_level),
+            truth=scene_truth(renderer),
         )
