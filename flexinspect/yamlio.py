@@ -179,7 +179,19 @@ def _read_bounded(path: Path, what: str, max_bytes: int) -> bytes:
         st = path.stat()
         if stat.S_ISDIR(st.st_mode):
             raise InputError(f"{path}: is a directory, expected a {what} (YAML)")
-        if stat.S_ISREG(st.st_mode) and st.st_size > max_bytes:
+        if not stat.S_ISREG(st.st_mode):
+            kind = (
+                "a FIFO"
+                if stat.S_ISFIFO(st.st_mode)
+                else "a socket"
+                if stat.S_ISSOCK(st.st_mode)
+                else "a device"
+            )
+            raise InputError(
+                f"{path}: is {kind}, not a regular file; expected a {what} file (reading "
+                "it could block or never end)"
+            )
+        if st.st_size > max_bytes:
             raise InputError(f"{path}: {too_big} ({_human_bytes(st.st_size)})")
         with path.open("rb") as fh:
             raw = fh.read(max_bytes + 1)

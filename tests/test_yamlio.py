@@ -192,9 +192,21 @@ def test_stack_files_may_be_larger() -> None:
 
 
 @pytest.mark.skipif(not Path("/dev/zero").exists(), reason="needs /dev/zero")
-def test_an_endless_file_is_read_only_up_to_the_limit() -> None:
-    with pytest.raises(InputError, match=r"^/dev/zero: the scene is larger than 1 MiB"):
+def test_an_endless_device_is_refused_unread() -> None:
+    with pytest.raises(InputError, match=r"^/dev/zero: is a device, not a regular file"):
         load_yaml("/dev/zero", what="scene")
+
+
+@pytest.mark.timeout(10)
+def test_a_fifo_is_refused_without_blocking(tmp_path: Path) -> None:
+    import os
+
+    fifo = tmp_path / "r.yaml"
+    os.mkfifo(fifo)  # no writer: opening it to read would block forever
+    with pytest.raises(
+        InputError, match=r"r\.yaml: is a FIFO, not a regular file; expected a recipe"
+    ):
+        load_yaml(fifo, what="recipe")
 
 
 def billion_laughs(levels: int, fan_out: int) -> str:

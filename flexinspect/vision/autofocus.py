@@ -39,7 +39,6 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from skimage.restoration import estimate_sigma
 
 from flexinspect.vision.focus import DEFAULT_MEASURE, Window, crop_window, get_measure
 
@@ -340,6 +339,9 @@ def frame_noise(image: np.ndarray, *, max_pixels: int = 1 << 18) -> float:
     :func:`skimage.restoration.estimate_sigma` computes it: edges and texture hardly
     raise it. Large frames are estimated on their central ``max_pixels``.
     """
+    # skimage.restoration imports scipy.stats (about 1.5 s): only when a focus needs it.
+    from skimage.restoration import estimate_sigma
+
     arr = np.asarray(image, dtype=np.float32)
     rows, cols = arr.shape
     if rows * cols > max_pixels:
