@@ -37,12 +37,10 @@ from flexinspect.report import (
     Finding,
     FocusReport,
     IlluminationReport,
-    LeadReport,
     LeadsReport,
     ReplayReport,
     Report,
     SegmentationReport,
-    Stats,
     Summary,
 )
 from flexinspect.station.base import Station
@@ -240,15 +238,8 @@ class Procedure:
             full_scale=self.station.saturation,
         )
         self.kernel_s["segment"] = time.perf_counter() - t
-        report.segmentation = SegmentationReport(
-            threshold=result.threshold,
-            lights=seg.lights.to_dict(),
-            z_mm=self.station.stage.z_mm,
-            blobs=len(result.blobs),
-            rejected=[
-                {"bbox_px": list(bbox), "area_mm2": area * ps**2, "reason": why}
-                for bbox, area, why in result.rejected
-            ],
+        report.segmentation = SegmentationReport.of(
+            result, seg.lights.to_dict(), self.io.stage.z_mm, ps
         )
         self.progress(f"segmented {len(result.blobs)} object(s) (threshold {result.threshold:.1f})")
         return result.blobs
@@ -257,19 +248,7 @@ class Procedure:
         ps = self.station.pixel_size_mm
         before = self.io.tally()
         match = match_recipe(blob, self.recipes, ps)
-        chip = ChipReport(
-            id=k,
-            family=match.recipe.family if match.recipe else None,
-            bbox_px=blob.bbox_px,
-            window_px=blob.window_px,
-            centroid_px=blob.centroid_px,
-            centroid_mm=(blob.centroid_px[0] * ps, blob.centroid_px[1] * ps),
-            area_mm2=blob.area_px * ps**2,
-            silhouette_mm=(blob.length_px * ps, blob.width_px * ps),
-            angle_deg=blob.angle_deg,
-            touches_border=blob.touches_border,
-            verdict="error",
-        )
+        chip = ChipReport.of_blob(k, blob, ps, match.recipe.family if match.recipe else None)
         art = ChipArtifacts(chip=chip)
         if blob.touches_border:
             self._conclude(
@@ -305,11 +284,7 @@ class Procedure:
         focus_window = self._focus_window(recipe, blob, geometry)
         focus = self._focus(recipe, focus_window)
         times["focus"] = time.perf_counter() - t
-        result = focus.to_dict()
-        chip.focus = FocusReport(
-            window_px=focus_window,
-            **{k: v for k, v in result.items() if k in FocusReport.model_fields},
-        )
+        chip.focus = FocusReport.of(focus, focus_window)
         art.focus_curve = chip.focus.curve
         # 3. illumination
         t = time.perf_counter()
@@ -327,14 +302,8 @@ class Procedure:
         art.measurement = measurement
         findings = judge_leads(recipe, measurement)
         times["inspect"] = time.perf_counter() - t + verify_s
-        chip.leads = leads_report(recipe, measurement)
-        chip.body = BodyReport(
-            length_mm=measurement.body_length_mm,
-            width_mm=measurement.body_width_mm,
-            angle_deg=measurement.angle_deg,
-            length_source=sources[0],
-            width_source=sources[1],
-        )
+        chip.leads = LeadsReport.of(measurement, recipe.inspection.leads.count)
+        chip.body = BodyReport.of(measurement, sources)
         if focus.search == FIXED_FOCUS:
             findings.insert(0, Finding(check="focus", severity="note", message=str(focus.reason)))
         elif not focus.focused:
@@ -490,15 +459,7 @@ class Procedure:
             self.kernel_s["illumination"] = (
                 self.kernel_s.get("illumination", 0.0) + time.perf_counter() - t
             )
-            report = CandidateReport(
-                lights=state.to_dict(),
-                quality=q.q,
-                h_w=q.h_w,
-                h_b=q.h_b,
-                sigma_w=q.sigma_w,
-                sigma_b=q.sigma_b,
-                threshold=q.threshold,
-            )
+            report = CandidateReport.of(state.to_dict(), q)
             scored.append((q.q, state, crop, report))
         order = sorted(range(len(scored)), key=lambda i: -scored[i][0])
         chosen = order[0]
@@ -550,37 +511,6 @@ def _fixed_focus(z_mm: float, measure: str) -> af.FocusResult:
         focused=False,
         reason=f"focus not searched: the stage has one z ({z_mm:.4f} mm); inspected there",
         peak_value=float("nan"),
-    )
-
-
-def leads_report(recipe: Recipe, m: Any) -> LeadsReport:
-    """The report of a lead measurement; ``pitch_mm`` is along the row (for a
-    two-terminal part, the spacing of its terminals), as the judgement compares it."""
-    return LeadsReport(
-        count=len(m.leads),
-        expected=recipe.inspection.leads.count,
-        per_side=dict(m.per_side),
-        pitch_mm=Stats.of([pt.mm for pt in m.pitches]),
-        width_mm=Stats.of([lead.width_mm for lead in m.leads]),
-        length_mm=Stats.of([lead.length_mm for lead in m.leads]),
-        leads=[
-            LeadReport(
-                side=lead.side,
-                index=lead.index or 0,
-                center_px=tuple(lead.center_px),
-                center_mm=tuple(lead.center_mm),
-                width_mm=lead.width_mm,
-                length_mm=lead.length_mm,
-                offset_mm=lead.offset_mm,
-                row_offset_mm=lead.row_offset_mm,
-            )
-            for lead in m.leads
-        ],
-        missing=[{"side": s, "position": i} for s, i in m.missing],
-        extra=[
-            {"side": e.side, "center_px": list(e.center_px), "center_mm": list(e.center_mm)}
-            for e in m.extra
-        ],
     )
 
 

@@ -87,6 +87,13 @@ class FocusReport(_Model):
         None, description="The peak had visited neighbours within one fine step on both sides."
     )
 
+    @classmethod
+    def of(cls, result: Any, window_px: tuple[int, int, int, int]) -> FocusReport:
+        """The report of a search result (:class:`flexinspect.vision.autofocus.FocusResult`)
+        on the window it focused on."""
+        data = result.to_dict()
+        return cls(window_px=window_px, **{k: v for k, v in data.items() if k in cls.model_fields})
+
 
 class CandidateReport(_Model):
     lights: dict[str, Any]
@@ -97,6 +104,20 @@ class CandidateReport(_Model):
     sigma_w: float
     sigma_b: float
     threshold: float
+
+    @classmethod
+    def of(cls, lights: dict[str, Any], q: Any) -> CandidateReport:
+        """A candidate light state with its eq. 17 terms
+        (:class:`flexinspect.vision.illumination.BinarizationQuality`)."""
+        return cls(
+            lights=lights,
+            quality=q.q,
+            h_w=q.h_w,
+            h_b=q.h_b,
+            sigma_w=q.sigma_w,
+            sigma_b=q.sigma_b,
+            threshold=q.threshold,
+        )
 
 
 class IlluminationReport(_Model):
@@ -128,6 +149,38 @@ class LeadsReport(_Model):
     missing: list[dict[str, Any]] = Field(default_factory=list)
     extra: list[dict[str, Any]] = Field(default_factory=list)
 
+    @classmethod
+    def of(cls, m: Any, expected: int) -> LeadsReport:
+        """The report of a lead measurement (:class:`flexinspect.vision.leads.
+        LeadMeasurement`); ``pitch_mm`` is along the row (for a two-terminal part, the
+        spacing of its terminals), as the judgement compares it."""
+        return cls(
+            count=len(m.leads),
+            expected=expected,
+            per_side=dict(m.per_side),
+            pitch_mm=Stats.of([pt.mm for pt in m.pitches]),
+            width_mm=Stats.of([lead.width_mm for lead in m.leads]),
+            length_mm=Stats.of([lead.length_mm for lead in m.leads]),
+            leads=[
+                LeadReport(
+                    side=lead.side,
+                    index=lead.index or 0,
+                    center_px=tuple(lead.center_px),
+                    center_mm=tuple(lead.center_mm),
+                    width_mm=lead.width_mm,
+                    length_mm=lead.length_mm,
+                    offset_mm=lead.offset_mm,
+                    row_offset_mm=lead.row_offset_mm,
+                )
+                for lead in m.leads
+            ],
+            missing=[{"side": s, "position": i} for s, i in m.missing],
+            extra=[
+                {"side": e.side, "center_px": list(e.center_px), "center_mm": list(e.center_mm)}
+                for e in m.extra
+            ],
+        )
+
 
 class BodyReport(_Model):
     length_mm: float | None = None
@@ -146,6 +199,17 @@ class BodyReport(_Model):
     width_source: Literal["lit", "silhouette"] | None = Field(
         None, description="The image the width was measured on (None: not measured)."
     )
+
+    @classmethod
+    def of(cls, m: Any, sources: tuple[str | None, str | None]) -> BodyReport:
+        """The body of a lead measurement and the image each side was measured on."""
+        return cls(
+            length_mm=m.body_length_mm,
+            width_mm=m.body_width_mm,
+            angle_deg=m.angle_deg,
+            length_source=sources[0],
+            width_source=sources[1],
+        )
 
 
 #: The vocabulary of a finding's ``check``: what was compared with the recipe.
@@ -246,6 +310,25 @@ class ChipReport(_Model):
     )
     images: dict[str, str] = Field(default_factory=dict)
 
+    @classmethod
+    def of_blob(cls, k: int, blob: Any, pixel_size_mm: float, family: str | None) -> ChipReport:
+        """A chip as segmented (:class:`flexinspect.vision.segment.Blob`), not yet
+        judged (verdict ``error`` until it is)."""
+        ps = pixel_size_mm
+        return cls(
+            id=k,
+            family=family,
+            bbox_px=blob.bbox_px,
+            window_px=blob.window_px,
+            centroid_px=blob.centroid_px,
+            centroid_mm=(blob.centroid_px[0] * ps, blob.centroid_px[1] * ps),
+            area_mm2=blob.area_px * ps**2,
+            silhouette_mm=(blob.length_px * ps, blob.width_px * ps),
+            angle_deg=blob.angle_deg,
+            touches_border=blob.touches_border,
+            verdict="error",
+        )
+
 
 class Summary(_Model):
     total: int = 0
@@ -277,6 +360,23 @@ class SegmentationReport(_Model):
     z_mm: float
     blobs: int
     rejected: list[dict[str, Any]] = Field(default_factory=list)
+
+    @classmethod
+    def of(
+        cls, result: Any, lights: dict[str, Any], z_mm: float, pixel_size_mm: float
+    ) -> SegmentationReport:
+        """The report of a segmentation (:class:`flexinspect.vision.segment.
+        Segmentation`) taken under ``lights`` at ``z_mm``."""
+        return cls(
+            threshold=result.threshold,
+            lights=lights,
+            z_mm=z_mm,
+            blobs=len(result.blobs),
+            rejected=[
+                {"bbox_px": list(bbox), "area_mm2": area * pixel_size_mm**2, "reason": why}
+                for bbox, area, why in result.rejected
+            ],
+        )
 
 
 class Report(_Model):
