@@ -366,10 +366,16 @@ class Autofocus(_Model):
     fine_step_mm: PositiveFloat = 0.1
     travel_mm: tuple[float, float] | None = Field(None, description="Default: the stage's.")
     max_acquisitions: Annotated[int, Field(ge=3, le=MAX_ACQUISITIONS)] = 40
-    region: Literal["leads", "window"] = Field(
+    region: Literal["leads", "window", "top"] = Field(
         "leads",
-        description="Focus on the nominal place of one row of leads (or one terminal), or "
-        "on the whole window (the paper).",
+        description="Focus on the nominal place of one row of leads (or one terminal), on "
+        "the whole window (the paper), or on the plain body top between the leads, clear "
+        "of every edge (flexinspect.focusing.top_window).",
+    )
+    fallback: Literal["projector", "none"] = Field(
+        "projector",
+        description="When the focus curve under `lights` is not significant (a textureless "
+        "surface), search again under the pattern projector alone (flexinspect.focusing).",
     )
 
     @field_validator("lights")
@@ -455,6 +461,12 @@ class Illumination(_Model):
             for i, state in enumerate(self.candidates):
                 if state.is_off():
                     raise ValueError(f"candidates[{i}]: every source is off")
+                if state.projector > 0:
+                    raise ValueError(
+                        f"candidates[{i}]: the projector is lit ({state.projector:g} %); its "
+                        "pattern is for focusing and would be measured as leads: expected "
+                        "the projector off (0) in every candidate"
+                    )
         return self
 
     def states(self, n_layers: int = 3) -> list[LightState]:

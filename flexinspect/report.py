@@ -86,6 +86,20 @@ class FocusReport(_Model):
     bracketed: bool | None = Field(
         None, description="The peak had visited neighbours within one fine step on both sides."
     )
+    fallback: Literal["projector"] | None = Field(
+        None,
+        description="The focus was searched again under the pattern projector because "
+        "the curve under the recipe's focus lights was not significant "
+        "(autofocus.fallback); the fields above are the projector's search.",
+    )
+    fallback_reason: str | None = Field(
+        None, description="With a fallback: why the first search was not focused."
+    )
+    attempts: list[dict[str, Any]] | None = Field(
+        None,
+        description="With a fallback: every search (lights, z_mm, focused, reason, snr, "
+        "acquisitions), in order.",
+    )
 
 
 class CandidateReport(_Model):

@@ -28,6 +28,10 @@ materials:
     k_diff: 2.5
     k_spec: 6.0
     k_g: 6.0
+  overglaze:    # a thick-film resistor's top coat: dark, matte, unmarked (a plain top)
+    k_diff: 1.5
+    k_spec: 0.5
+    k_g: 4.0
   stage:        # the translucent backlit stage plate seen from above: matte grey
     k_diff: 0.8
     k_spec: 0.0
@@ -74,4 +78,12 @@ families:
     can: {diameter_mm: 6.30, top_mm: 5.40, edge_radius_mm: 0.50, vent_width_mm: 0.20,
           vent_depth_mm: 0.10, material: aluminium}
     terminals: {width_mm: 0.65, protrusion_mm: 1.00, thickness_mm: 0.15, material: tin}
+    focus: top
+
+  chip-2512:
+    kind: two-terminal-chip
+    description: "thick-film chip resistor 2512 (6332 metric), plain overglaze top"
+    body: {length_mm: 6.30, width_mm: 3.20, height_mm: 0.55, edge_radius_mm: 0.08,
+           material: overglaze}
+    terminals: {length_mm: 0.60, material: tin}
     focus: top
