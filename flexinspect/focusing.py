@@ -253,7 +253,8 @@ def top_window(
 
     A centred window of half sizes ``(p, q)`` lies inside a rectangle of half sizes
     ``(a, b)`` turned by theta when ``p |cos| + q |sin| <= a`` and ``p |sin| + q |cos| <=
-    b``; the area is maximised over ``p`` on a fine grid.
+    b``; the area is maximised over ``p`` on a fine grid, among windows at least
+    ``MIN_TOP_PX`` on each side.
 
     Examples
     --------
@@ -272,11 +273,14 @@ def top_window(
         q1 = (a - p * c) / s if s > 1e-12 else np.full_like(p, np.inf)
         q2 = (b - p * s) / c if c > 1e-12 else np.full_like(p, np.inf)
     q = np.minimum(q1, q2)
-    area = np.where(q > 0, p * q, -1.0)
+    # half sizes that keep MIN_TOP_PX after rounding inward: a thin sliver of the
+    # largest area is no window, a smaller square one is
+    least = MIN_TOP_PX / 2 + 1
+    area = np.where((p >= least) & (q >= least), p * np.minimum(q, 1e9), -1.0)
     i = int(np.argmax(area))
-    hp, hq = float(p[i]), float(q[i])
-    if not math.isfinite(hq) or hq <= 0:
+    if area[i] < 0:
         return None
+    hp, hq = float(p[i]), float(min(q[i], 1e9))
     cx, cy = center_px
     rows, cols = shape
     x0 = max(math.ceil(cx - hp), 0)
