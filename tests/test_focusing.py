@@ -471,3 +471,24 @@ def test_without_the_projector_a_plain_top_is_not_in_focus(
         assert chip.focus is not None and not chip.focus.focused
         assert chip.findings[0].check == "focus" and chip.findings[0].severity == "error"
     assert all(o.fallback is None for o in wired)
+
+
+def test_the_shipped_recipes_never_need_the_projector_on_a_good_scene(
+    tmp_path: Path, wired: list[focusing.FocusOutcome]
+) -> None:
+    recipes = sorted((ROOT / "recipes").glob("*.yaml"))
+    scene = FIXTURES / "scenes" / "inspect-good.yaml"
+    result = run_job(
+        [str(p) for p in recipes],
+        lambda: open_simulated(scene),
+        Source(kind="simulate", path=str(scene)),
+        tmp_path / "r.json",
+    )
+    report = result.report
+    assert report.summary.total == 4 and report.summary.passed == 4
+    assert len(wired) == 4
+    for out, chip in zip(wired, report.chips, strict=True):
+        # their focus regions (lead rows, terminals) have texture under the ring light
+        assert out.fallback is None and len(out.attempts) == 1
+        assert out.grabs == out.result.acquisitions
+        assert chip.focus is not None and chip.focus.acquisitions == out.grabs

@@ -277,7 +277,13 @@ def test_a_dim_focus_light_is_not_in_focus(tmp_path: Path) -> None:
     fraction = write_recipe(tmp_path, "soic-8", {"autofocus.lights": {"leds": [1.0, 1.0, 1.0]}})
     with pytest.raises(InputError, match="looks like a fraction"):
         load_recipe(fraction)
-    recipe = write_recipe(tmp_path, "soic-8", {"autofocus.lights": {"leds": [1.5, 1.5, 1.5]}})
+    # Without the projector's fallback (autofocus.fallback, flexinspect.focusing), which
+    # would search again under the projector's own light.
+    recipe = write_recipe(
+        tmp_path,
+        "soic-8",
+        {"autofocus.lights": {"leds": [1.5, 1.5, 1.5]}, "autofocus.fallback": "none"},
+    )
     report = run(tmp_path, SCENES / "small-three-parts.yaml", [recipe])
     soic = next(c for c in report.chips if c.family == "soic-8")
     assert soic.focus is not None and not soic.focus.focused
