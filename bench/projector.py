@@ -62,7 +62,7 @@ def main() -> None:
     ap.add_argument("--starts", type=int, default=6)
     args = ap.parse_args()
     station = SimulatedStation.from_scene(SCENE)
-    truth: list[dict[str, Any]] = station.meta["truth"]["parts"]  # type: ignore[index]
+    truth: list[dict[str, Any]] = station.truth["parts"]  # type: ignore[index]
     rows, cols = station.camera.grab().shape
     top = load_recipe(TOP).recipe
     soic = load_recipe(SOIC).recipe

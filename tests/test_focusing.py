@@ -280,7 +280,7 @@ def top_recipe() -> Recipe:
 
 
 def _resistors(station: Station) -> list[dict[str, Any]]:
-    return [p for p in station.meta["truth"]["parts"] if p["family"] == "chip-2512"]
+    return [p for p in station.truth["parts"] if p["family"] == "chip-2512"]
 
 
 def _search(recipe: Recipe) -> dict[str, Any]:
@@ -384,15 +384,15 @@ def wired(monkeypatch: pytest.MonkeyPatch) -> list[focusing.FocusOutcome]:
 
     def focus(self: Any, recipe: Recipe, window: Any) -> af.FocusResult:
         cfg = recipe.autofocus
-        stage = self.station.stage
+        stage = self.io.stage
         lo, hi = stage.travel_mm
         travel = cfg.travel_mm or (lo, hi)
         travel = (max(travel[0], lo), min(travel[1], hi))
         start = cfg.start_mm if cfg.start_mm is not None else stage.z_mm
         out = focusing.focus_window(
-            proc._TimedStage(self),
-            proc._CountingCamera(self),
-            self._apply,
+            stage,
+            self.io.camera,
+            self.io.lights.apply,
             lights=cfg.lights,
             fallback=cfg.fallback,
             window=window,
@@ -418,7 +418,7 @@ def _run(tmp: Path, recipes: list[Path]) -> tuple[Report, list[dict[str, Any]]]:
     result = run_job(
         [str(p) for p in recipes], opener, Source(kind="simulate", path=str(SCENE)), tmp / "r.json"
     )
-    return result.report, holder["station"].meta["truth"]["parts"]
+    return result.report, holder["station"].truth["parts"]
 
 
 def _chip_of(report: Report, part: dict[str, Any]) -> Any:
