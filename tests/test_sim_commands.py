@@ -122,7 +122,7 @@ def test_bad_scene_exit_2_naming_file_line_and_field(scene: Path, tmp_path: Path
     assert code == 2
     assert stderr.strip().splitlines() == [
         f"flexinspect: error: {scene}:4:6: parts[0].family: unknown family 'qfp-44' "
-        "(known: alcap-6.3, chip-1206, soic-14, soic-8)"
+        "(known: alcap-6.3, chip-1206, chip-2512, soic-14, soic-8)"
     ]
 
 
