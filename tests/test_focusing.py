@@ -473,6 +473,7 @@ def test_without_the_projector_a_plain_top_is_not_in_focus(
     assert all(o.fallback is None for o in wired)
 
 
+@pytest.mark.slow
 def test_the_shipped_recipes_never_need_the_projector_on_a_good_scene(
     tmp_path: Path, wired: list[focusing.FocusOutcome]
 ) -> None:
