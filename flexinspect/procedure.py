@@ -26,6 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from flexinspect import focusing
 from flexinspect.errors import InputError
 from flexinspect.judge import focus_finding, judge_leads, split, verdict_of
 from flexinspect.lightstate import LightState
@@ -282,9 +283,9 @@ class Procedure:
         t = time.perf_counter()
         geometry = lead_geometry(recipe)
         focus_window = self._focus_window(recipe, blob, geometry)
-        focus = self._focus(recipe, focus_window)
+        focus, focus_fields = self._focus(recipe, focus_window)
         times["focus"] = time.perf_counter() - t
-        chip.focus = FocusReport.of(focus, focus_window)
+        chip.focus = FocusReport.of(focus, focus_window, **focus_fields)
         art.focus_curve = chip.focus.curve
         # 3. illumination
         t = time.perf_counter()
@@ -375,7 +376,14 @@ class Procedure:
     ) -> tuple[int, int, int, int]:
         """The window to focus on: the blob's, or the nominal place of one row of leads
         (one terminal) with a margin, so that the leads, not the body top, are sharp."""
-        if recipe.autofocus.region == "window" or self._shape is None:
+        if self._shape is None:
+            return blob.window_px
+        if recipe.autofocus.region == "top":
+            top = focusing.plain_top_window(
+                self._shape, geometry, blob.centroid_px, blob.angle_deg, self.station.pixel_size_mm
+            )
+            return top or blob.window_px
+        if recipe.autofocus.region == "window":
             return blob.window_px
         ps = self.station.pixel_size_mm
         margin = max(3.0, 0.25 * min(geometry.lead_width_mm, geometry.lead_length_mm) / ps)
@@ -395,7 +403,11 @@ class Procedure:
             return blob.window_px
         return (int(x), int(y), int(w), int(h))
 
-    def _focus(self, recipe: Recipe, window: tuple[int, int, int, int]) -> af.FocusResult:
+    def _focus(
+        self, recipe: Recipe, window: tuple[int, int, int, int]
+    ) -> tuple[af.FocusResult, dict[str, Any]]:
+        """Autofocus on ``window`` (with the projector when the window has no texture,
+        :mod:`flexinspect.focusing`): the result and the fields its report gains."""
         cfg = recipe.autofocus
         stage = self.io.stage
         self.io.lights.apply(cfg.lights)
@@ -403,14 +415,17 @@ class Procedure:
         lo, hi = stage.travel_mm
         travel = (max(travel[0], lo), min(travel[1], hi))
         if hi - lo < 1e-9:
-            return _fixed_focus(stage.z_mm, cfg.measure)
+            return _fixed_focus(stage.z_mm, cfg.measure), {}
         start = cfg.start_mm if cfg.start_mm is not None else stage.z_mm
         start = min(max(start, travel[0]), travel[1])
         t = time.perf_counter()
         station0 = self.io.tally().station_s
-        result = af.autofocus(
+        outcome = focusing.focus_window(
             stage,
             self.io.camera,
+            self.io.lights.apply,
+            lights=cfg.lights,
+            fallback=cfg.fallback,
             search=cfg.search,
             measure=cfg.measure,
             window=window,
@@ -420,11 +435,12 @@ class Procedure:
             travel_mm=travel,
             max_acquisitions=cfg.max_acquisitions,
         )
+        result = outcome.result
         spent = time.perf_counter() - t - (self.io.tally().station_s - station0)
         self.kernel_s["focus"] = self.kernel_s.get("focus", 0.0) + spent
         if self.on_focused is not None:
             self.on_focused(result.z_mm)
-        return result
+        return result, outcome.report_fields()
 
     def _illuminate(
         self, recipe: Recipe, blob: Blob, geometry: vl.LeadGeometry

@@ -102,11 +102,12 @@ class FocusReport(_Model):
     )
 
     @classmethod
-    def of(cls, result: Any, window_px: tuple[int, int, int, int]) -> FocusReport:
+    def of(cls, result: Any, window_px: tuple[int, int, int, int], **extra: Any) -> FocusReport:
         """The report of a search result (:class:`flexinspect.vision.autofocus.FocusResult`)
-        on the window it focused on."""
-        data = result.to_dict()
-        return cls(window_px=window_px, **{k: v for k, v in data.items() if k in cls.model_fields})
+        on the window it focused on; ``extra`` are fields of the focus step (the
+        projector's fallback)."""
+        data = {k: v for k, v in result.to_dict().items() if k in cls.model_fields}
+        return cls(window_px=window_px, **{**data, **extra})
 
 
 class CandidateReport(_Model):

@@ -20,7 +20,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flexinspect import focusing
-from flexinspect import procedure as proc
 from flexinspect.errors import InputError
 from flexinspect.job import run_job
 from flexinspect.lightstate import LightState
@@ -365,46 +364,18 @@ def test_the_projector_does_not_reach_the_illumination_frames() -> None:
 
 @pytest.fixture
 def wired(monkeypatch: pytest.MonkeyPatch) -> list[focusing.FocusOutcome]:
-    """The procedure's focus step calling flexinspect.focusing, as the lead engineer
-    wires it into the one-way pipeline (issue 9): ``region: top`` focuses on
-    ``plain_top_window``, and every window goes through ``focus_window``. Until then the
-    procedure ignores both keys (``top`` focuses like ``leads``): this is the test that
-    the wiring must keep passing, without the patch."""
+    """Every outcome of the procedure's focus step, which calls
+    ``flexinspect.focusing.focus_window`` for each window (``region: top`` on
+    ``plain_top_window``): a spy that records them."""
     outcomes: list[focusing.FocusOutcome] = []
-    window_of = proc.Procedure._focus_window
+    real = focusing.focus_window
 
-    def focus_region(self: Any, recipe: Recipe, blob: Any, geometry: Any) -> Any:
-        if recipe.autofocus.region == "top" and self._shape is not None:
-            window = focusing.plain_top_window(
-                self._shape, geometry, blob.centroid_px, blob.angle_deg,
-                self.station.pixel_size_mm,
-            )  # fmt: skip
-            return window or blob.window_px
-        return window_of(self, recipe, blob, geometry)
-
-    def focus(self: Any, recipe: Recipe, window: Any) -> af.FocusResult:
-        cfg = recipe.autofocus
-        stage = self.io.stage
-        lo, hi = stage.travel_mm
-        travel = cfg.travel_mm or (lo, hi)
-        travel = (max(travel[0], lo), min(travel[1], hi))
-        start = cfg.start_mm if cfg.start_mm is not None else stage.z_mm
-        out = focusing.focus_window(
-            stage,
-            self.io.camera,
-            self.io.lights.apply,
-            lights=cfg.lights,
-            fallback=cfg.fallback,
-            window=window,
-            start_mm=min(max(start, travel[0]), travel[1]),
-            travel_mm=travel,
-            **_search(recipe),
-        )
+    def spy(*args: Any, **kwargs: Any) -> focusing.FocusOutcome:
+        out = real(*args, **kwargs)
         outcomes.append(out)
-        return out.result
+        return out
 
-    monkeypatch.setattr(proc.Procedure, "_focus_window", focus_region)
-    monkeypatch.setattr(proc.Procedure, "_focus", focus)
+    monkeypatch.setattr(focusing, "focus_window", spy)
     return outcomes
 
 

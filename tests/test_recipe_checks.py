@@ -516,9 +516,8 @@ def test_overlap_means_some_part_fits_both(
     assert a.overlaps(b) == b.overlaps(a)
 
     def fits(s: Silhouette, long: float, short: float) -> bool:
-        return (
-            abs(long - s.length_mm) <= s.tolerance_mm and abs(short - s.width_mm) <= s.tolerance_mm
-        )
+        slack = s.tolerance_mm + 1e-9  # 0.41 - 0.40 is 0.010000000000000009
+        return abs(long - s.length_mm) <= slack and abs(short - s.width_mm) <= slack
 
     # a part on the line between the centres of the two boxes
     long = a.length_mm + u * (b.length_mm - a.length_mm)
