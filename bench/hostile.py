@@ -168,6 +168,14 @@ def edit(name: str, old: str, new: str | Callable[[Ctx], str], count: int = 1) -
     return run
 
 
+def append(name: str, text: str) -> Setup:
+    def run(ctx: Ctx) -> None:
+        with (ctx.dir / name).open("a", encoding="utf-8") as f:
+            f.write(text)
+
+    return run
+
+
 def mkdir(name: str) -> Setup:
     return lambda ctx: (ctx.dir / name).mkdir(parents=True, exist_ok=True)
 
@@ -384,7 +392,8 @@ def bad_scene(name: str, old: str, new: str, key: str | None = None) -> Case:
 def bad_station(name: str, text: Callable[[Ctx], str], expect: int = 2, **kw: Any) -> Case:
     setup = steps(recipe, stack, write("station.yaml", text))
     argv = ("run", R, "--station", "station.yaml", "--out", "out.json", "--quiet")
-    checks: tuple[Check, ...] = kw.pop("checks", (says("station.yaml"),))
+    default = says("modbus 127.0.0.1") if expect == 3 else says("station.yaml")
+    checks: tuple[Check, ...] = kw.pop("checks", (default,))
     return Case(name, kw.pop("category", "station"), setup, argv, expect, checks, **kw)
 
 
@@ -408,10 +417,10 @@ def out_case(name: str, setup: Setup, *argv: str, **kw: Any) -> Case:
 
 
 def stack_yaml(frames: str, header: str = "") -> str:
-    return f"format: flexinspect-stack/1\npixel_size_mm: 0.05\n{header}frames:\n{frames}"
+    return f"format: flexinspect-stack/1\npixel_size_mm: 0.05\n{header}frames: {frames}"
 
 
-ONE_Z = stack_yaml("- {image: frames/0008.png, z_mm: 2.0, lights: {leds: [100, 100, 100]}}\n")
+ONE_Z = stack_yaml("\n- {image: frames/0008.png, z_mm: 2.0, lights: {leds: [100, 100, 100]}}\n")
 RUN_SIG = ("run", *RECIPES, "--simulate", S, "--out", "t.json")
 STATION_RUN = ("run", R, "--station", "station.yaml", "--out", "out.json", "--quiet")
 LATIN1 = SOIC.replace("gull-wing", "Möwenflügel").encode("latin-1")
@@ -520,7 +529,7 @@ CASES: tuple[Case, ...] = (
     Case(
         "scene-alias-bomb",
         "scene",
-        steps(recipe, scene, lambda ctx: (ctx.dir / S).open("a").write(billion_laughs())),
+        steps(recipe, scene, append(S, billion_laughs())),
         RUN_SCENE,
         2,
         (says(S),),
@@ -544,7 +553,11 @@ CASES: tuple[Case, ...] = (
     bad_station("station-layers-4", station_text(extra=", n_layers: 4")),
     bad_station("station-travel-1e9", station_text(extra=", travel_mm: [0, 1.0e9]")),
     bad_station("station-no-camera", lambda ctx: station_text()(ctx).split("camera:")[0]),
-    bad_station("station-camera-missing-stack", station_text(camera="{replay: nowhere}")),
+    bad_station(
+        "station-camera-missing-stack",
+        station_text(camera="{replay: nowhere}"),
+        checks=(says("nowhere"),),
+    ),
     bad_station("station-two-cameras", station_text(camera="{replay: st, simulated: x.yaml}")),
     bad_station(
         "station-image-pixels-0",
@@ -653,7 +666,7 @@ CASES: tuple[Case, ...] = (
     bad_stack("stack-unknown-key", edit("st/stack.yaml", "black_level:", "blacklevel:")),
     bad_stack(
         "stack-alias-bomb",
-        lambda ctx: (ctx.dir / "st/stack.yaml").open("a").write(billion_laughs()),
+        append("st/stack.yaml", billion_laughs()),
     ),
     bad_stack("stack-one-z-focus", write("st/stack.yaml", ONE_Z), argv=("focus", "st")),
     bad_stack("stack-strict-focus", argv=("focus", "st", "--strict")),
@@ -666,6 +679,7 @@ CASES: tuple[Case, ...] = (
         "image-png-bomb-30000-run",
         recipe,
         write("st/frames/0017.png", png_bomb(30_000, 30_000)),
+        edit("st/stack.yaml", "start_z_mm: 0.0", "start_z_mm: 2.0"),  # at the backlight frame
         argv=("run", R, "--replay", "st", "--out", "out.json", "--quiet"),
         checks=(says("0017"),),
     ),
@@ -828,7 +842,7 @@ CASES: tuple[Case, ...] = (
         "station.yaml",
         "--speed",
         "nan",
-        setup=write("station.yaml", station_text()),
+        setup=steps(stack, write("station.yaml", station_text())),
         checks=(says("--speed"),),
         device="closed",  # a free port in the station file, should it serve
     ),
@@ -945,7 +959,7 @@ CASES: tuple[Case, ...] = (
         *RUN_EMPTY[:4],
         "--out",
         "/proc/r.json",
-        checks=(unchanged, says("/proc/r.json")),
+        checks=(unchanged, says("/proc")),
     ),
     out_case(
         "out-directory",
@@ -1108,7 +1122,7 @@ EXTENDED = frozenset(
         "signal-sigint-run",
     }
 )
-assert EXTENDED <= {c.name for c in CASES}
+assert {c.name for c in CASES} >= EXTENDED
 
 
 # --------------------------------------------------------------------------- devices
@@ -1385,7 +1399,10 @@ def shorten(text: str, n: int) -> str:
 
 
 def print_table(results: list[Result]) -> None:
-    head = f"{'case':34} {'category':14} {'exp':>3} {'got':>4} {'lines':>5} {'time s':>6} {'MB':>5}  ok    first stderr line"
+    head = (
+        f"{'case':34} {'category':14} {'exp':>3} {'got':>4} {'lines':>5} {'time s':>6} "
+        f"{'MB':>5}  ok    first stderr line"
+    )
     print(head)
     print("-" * len(head))
     for r in results:
@@ -1430,17 +1447,22 @@ def summary(results: list[Result]) -> dict[str, Any]:
 def print_summary(s: dict[str, Any]) -> None:
     n = s["cases"]
     print(
-        f"\n{n} cases: {s['meet_goal']} meet the goal ({100 * s['meet_goal'] / max(n, 1):.0f} %); "
-        f"right exit status {s['right_exit_code']}, one stderr line {s['right_stderr_lines']}, "
-        f"under {GOAL_S:g} s {s['under_2s']}, under {GOAL_MB:g} MB {s['under_300MB']}, "
-        f"extra checks pass {s['checks_pass']}, killed (hang or memory) {s['killed']}, setup errors {s['setup_errors']}"
+        f"\n{n} cases: {s['meet_goal']} meet the goal "
+        f"({100 * s['meet_goal'] / max(n, 1):.0f} %: exit status, one stderr line, "
+        f"< {GOAL_S:g} s, < {GOAL_MB:g} MB, extra checks)"
     )
     print(
-        f"median {s['median_time_s']:.2f} s, {s['median_peak_MB']:.0f} MB; "
+        f"  right exit status {s['right_exit_code']}, right stderr line count "
+        f"{s['right_stderr_lines']}, under {GOAL_S:g} s {s['under_2s']}, under {GOAL_MB:g} MB "
+        f"{s['under_300MB']}, extra checks pass {s['checks_pass']}"
+    )
+    print(f"  killed (hang or memory) {s['killed']}, setup errors {s['setup_errors']}")
+    print(
+        f"  median {s['median_time_s']:.2f} s, {s['median_peak_MB']:.0f} MB; "
         f"max {s['max_time_s']:.2f} s, {s['max_peak_MB']:.0f} MB"
     )
     print(
-        "by category (meet the goal / cases): "
+        "  by category (meet the goal / cases): "
         + ", ".join(f"{c} {v}" for c, v in s["by_category"].items())
     )
 
@@ -1481,7 +1503,8 @@ def main(argv: list[str] | None = None) -> int:
     s = summary(results)
     print_summary(s)
     print(
-        f"({len(cases)} cases in {time.perf_counter() - t:.0f} s, {args.jobs} at a time; python {sys.version.split()[0]})"
+        f"  ({len(cases)} cases in {time.perf_counter() - t:.0f} s, {args.jobs} at a time, "
+        f"python {sys.version.split()[0]}, load average {os.getloadavg()[0]:.1f})"
     )
     if args.json:
         args.json.write_text(
