@@ -1302,16 +1302,19 @@ class Result:
         return self.code == self.expect
 
     @property
-    def ok(self) -> bool:
+    def right_answer(self) -> bool:
+        """Exit status, stderr lines and extra checks right (time and memory aside)."""
         return (
             self.setup_error is None
             and not self.killed
             and self.right_code
             and self.lines == self.expect_lines
-            and self.time_s < GOAL_S
-            and self.peak_mb < GOAL_MB
             and not self.failed_checks
         )
+
+    @property
+    def ok(self) -> bool:
+        return self.right_answer and self.time_s < GOAL_S and self.peak_mb < GOAL_MB
 
 
 def run_case(case: Case, timeout: float = 10.0) -> Result:
@@ -1454,6 +1457,7 @@ def summary(results: list[Result]) -> dict[str, Any]:
     data: dict[str, Any] = {
         "cases": n,
         "meet_goal": sum(r.ok for r in results),
+        "right_answer": sum(r.right_answer for r in results),
         "right_exit_code": sum(r.right_code for r in results),
         "right_stderr_lines": sum(r.lines == r.expect_lines for r in ran),
         "under_2s": sum(r.time_s < GOAL_S for r in ran),
@@ -1486,7 +1490,10 @@ def print_summary(s: dict[str, Any]) -> None:
         f"{s['right_stderr_lines']}, under {GOAL_S:g} s {s['under_2s']}, under {GOAL_MB:g} MB "
         f"{s['under_300MB']}, extra checks pass {s['checks_pass']}"
     )
-    print(f"  killed (hang or memory) {s['killed']}, setup errors {s['setup_errors']}")
+    print(
+        f"  right answer, time and memory aside: {s['right_answer']}; killed (hang or memory) "
+        f"{s['killed']}, setup errors {s['setup_errors']}"
+    )
     print(
         f"  median {s['median_time_s']:.2f} s, {s['median_peak_MB']:.0f} MB; "
         f"max {s['max_time_s']:.2f} s, {s['max_peak_MB']:.0f} MB"
@@ -1539,7 +1546,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(
             json.dumps(
-                {"summary": s, "results": [asdict(r) | {"ok": r.ok} for r in results]}, indent=2
+                {
+                    "summary": s,
+                    "results": [
+                        asdict(r) | {"ok": r.ok, "right_answer": r.right_answer} for r in results
+                    ],
+                },
+                indent=2,
             ),
             encoding="utf-8",
         )
