@@ -1441,7 +1441,7 @@ def print_table(results: list[Result]) -> None:
     for r in results:
         got = r.killed[:4] if r.killed else ("-" if r.code is None else str(r.code))
         lines = str(r.lines) + (f"+{r.progress_lines}p" if r.progress_lines else "")
-        first = r.setup_error or (r.stderr[0] if r.stderr else "")
+        first = r.setup_error or (r.stderr[0] if r.stderr else "(nothing on stderr)")
         flag = "OK" if r.ok else "FAIL"
         print(
             f"{r.name:34} {r.category:14} {r.expect:>3} {got:>4} {lines:>5} {r.time_s:6.2f} "
