@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import json
 import os
 import signal
 import socket
@@ -214,3 +215,16 @@ def test_snapshot_never_opens_a_fifo(tmp_path: Path) -> None:
     assert snap["l"] == ("link", "a")
     assert snap["a"][0] == "file"
     assert len(snap["f"]) == 1
+
+
+@pytest.mark.timeout(60)
+def test_only_json_and_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "o.json"
+    code = hostile.main(["--only", "flag-bogus-option", "--json", str(out), "--check"])
+    data = json.loads(out.read_text(encoding="utf-8"))
+    assert [r["name"] for r in data["results"]] == ["flag-bogus-option"]
+    assert data["summary"]["cases"] == 1
+    assert code == (0 if data["results"][0]["ok"] else 1)
+    printed = capsys.readouterr().out
+    assert "flag-bogus-option" in printed and "1 cases:" in printed
+    assert hostile.main(["--only", "flag-bogus-option", "--list"]) == 0
