@@ -218,7 +218,10 @@ def test_snapshot_never_opens_a_fifo(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(60)
-def test_only_json_and_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_only_json_and_check(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], fake_cli: list[str]
+) -> None:
+    fake_cli[0] = "import sys; sys.stderr.write('flexinspect: error: no such option\\n'); exit(2)"
     out = tmp_path / "o.json"
     code = hostile.main(["--only", "flag-bogus-option", "--json", str(out), "--check"])
     data = json.loads(out.read_text(encoding="utf-8"))
