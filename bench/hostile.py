@@ -443,12 +443,12 @@ CASES: tuple[Case, ...] = (
         "pitch_mm",
     ),
     bad_recipe(
-        "recipe-width-over-pitch", WIDTH, "width_mm: {min: 1.2, nom: 1.3, max: 1.4}", "width_mm"
+        "recipe-width-over-pitch", WIDTH, "width_mm: {min: 1.2, nom: 1.3, max: 1.4}", "nom: 1.3"
     ),
     bad_recipe(
         "recipe-min-over-max", PITCH, "pitch_mm: {min: 1.32, nom: 1.27, max: 1.22}", "pitch_mm"
     ),
-    bad_recipe("recipe-count-per-side", "count: 8", "count: 7", "count: 7"),
+    bad_recipe("recipe-count-per-side", "count: 8", "count: 7"),
     bad_recipe("recipe-duplicate-key", "count: 8", "count: 8\n    count: 8", "count: 8", nth=2),
     bad_recipe("recipe-unknown-key", "fine_step_mm: 0.2", "fine_step: 0.2", "fine_step:"),
     bad_recipe("recipe-wrong-type", "count: 8", "count: eight", "count: eight"),
@@ -499,7 +499,7 @@ CASES: tuple[Case, ...] = (
         ),
         ("run", R, "b.yaml", "--simulate", E, "--out", "out.json", "--quiet"),
         2,
-        (says("soic-8"),),
+        (says("b.yaml"),),
     ),
     Case(
         "recipe-same-family-twice",
