@@ -796,6 +796,26 @@ CASES: tuple[Case, ...] = (
         checks=(says("--layers"),),
     ),
     flag(
+        "flag-check-travel-inverted",
+        "recipe",
+        "check",
+        R,
+        "--travel",
+        "8,-2",
+        setup=recipe,
+        checks=(says("--travel"),),
+    ),
+    flag(
+        "flag-check-pixel-size-nan",
+        "recipe",
+        "check",
+        R,
+        "--pixel-size",
+        "nan",
+        setup=recipe,
+        checks=(says("--pixel-size"),),
+    ),
+    flag(
         "flag-simulate-z-nan",
         "simulate",
         S,
@@ -974,6 +994,7 @@ CASES: tuple[Case, ...] = (
     ),
     out_case(
         "out-no-such-dir",
+        "flag-check-pixel-size-nan",
         steps(recipe, empty),
         *RUN_EMPTY[:4],
         "--out",
@@ -1150,6 +1171,7 @@ EXTENDED = frozenset(
         "images-is-file",
         "out-is-images-dir",
         "out-no-such-dir",
+        "flag-check-pixel-size-nan",
     }
 )
 assert {c.name for c in CASES} >= EXTENDED
