@@ -994,7 +994,6 @@ CASES: tuple[Case, ...] = (
     ),
     out_case(
         "out-no-such-dir",
-        "flag-check-pixel-size-nan",
         steps(recipe, empty),
         *RUN_EMPTY[:4],
         "--out",
