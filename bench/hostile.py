@@ -699,7 +699,16 @@ CASES: tuple[Case, ...] = (
     ),
     bad_image("image-mixed-depth", cv2_frame(lambda img: img.astype("uint16") * 257)),
     bad_image("image-mixed-size", cv2_frame(lambda img: img[:-1, :])),
-    bad_image("image-colour-frame", cv2_frame(lambda img: img[:, :, None].repeat(3, axis=2))),
+    # Not refused: a colour frame is converted to grey (the stack format's contract).
+    Case(
+        "image-colour-frame-converted",
+        "image",
+        steps(stack, cv2_frame(lambda img: img[:, :, None].repeat(3, axis=2))),
+        CURVE,
+        0,
+        lines=0,
+        note="colour frames are read and converted to grayscale",
+    ),
     bad_image(
         "image-float-tiff",
         cv2_frame(lambda img: img.astype("float32") / 255, "st/frames/0002.tif"),
@@ -992,6 +1001,8 @@ CASES: tuple[Case, ...] = (
         "d.json",
         "--quiet",
     ),
+    # Not refused: the report's directory is created (as the README says), and the
+    # empty scene finds no part (exit 1, nothing on stderr with --quiet).
     out_case(
         "out-no-such-dir",
         steps(recipe, empty),
@@ -999,7 +1010,9 @@ CASES: tuple[Case, ...] = (
         "--out",
         "nodir/r.json",
         "--quiet",
-        checks=(says("nodir"),),
+        expect=1,
+        lines=0,
+        checks=(),
     ),
     out_case(
         "out-is-images-dir",
@@ -1115,8 +1128,8 @@ CASES: tuple[Case, ...] = (
 
 #: Cases left out of the default run (which should take about two minutes on two idle
 #: cores): variations of a default case; ``--all`` or ``--only`` runs them too.
-#: ``out-no-such-dir`` expects a refusal of ``--out nodir/r.json``; today the run creates
-#: the directory, which may be the intended behaviour (a policy question, not a defect).
+#: ``out-no-such-dir``: ``--out nodir/r.json`` creates the report's directory (decided:
+#: like ``mkdir -p``; the writability probe still refuses a place that cannot be made).
 EXTENDED = frozenset(
     {
         "recipe-neg-inf",

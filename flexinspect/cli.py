@@ -30,7 +30,7 @@ from flexinspect.errors import (
     FlexinspectError,
     exit_code_of_interrupt,
 )
-from flexinspect.params import FINITE, WHOLE, NamedChoice
+from flexinspect.params import FINITE, WHOLE, NamedChoice, WholeNumber
 from flexinspect.vision.autofocus import DEFAULT_SEARCH, SEARCHES
 from flexinspect.vision.focus import DEFAULT_MEASURE, MEASURES
 
@@ -245,7 +245,10 @@ _LIGHTS_HELP = (
     help="The fine hopping distance in mm (default: the recorded z spacing).",
 )
 @click.option(
-    "--max-acquisitions", type=WHOLE, metavar="N", help="The largest number of frames to grab."
+    "--max-acquisitions",
+    type=WholeNumber(minimum=3),
+    metavar="N",
+    help="The largest number of frames to grab (at least 3).",
 )
 @click.option("--lights", "lights_json", metavar="JSON", help=_LIGHTS_HELP)
 @click.option("--json", "as_json", is_flag=True, help="Print the whole result as JSON.")

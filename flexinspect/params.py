@@ -79,15 +79,24 @@ class WholeNumber(click.ParamType):
 
     name = "integer"
 
+    def __init__(self, minimum: int | None = None) -> None:
+        self.minimum = minimum
+
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> int:
         if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        try:
-            return int(str(value).strip())
-        except ValueError:
+            number = value
+        else:
+            try:
+                number = int(str(value).strip())
+            except ValueError:
+                raise InputError(
+                    f"{option_name(param)}: expected a whole number (got {value!r})"
+                ) from None
+        if self.minimum is not None and number < self.minimum:
             raise InputError(
-                f"{option_name(param)}: expected a whole number (got {value!r})"
-            ) from None
+                f"{option_name(param)}: expected a whole number >= {self.minimum} (got {number})"
+            )
+        return number
 
 
 #: The type of every option that takes a count, a port or an address.

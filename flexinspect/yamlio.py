@@ -935,26 +935,43 @@ def _non_finite_text(value: str) -> bool:
 def non_finite_texts(model: Any, data: Any) -> list[Loc]:
     """Where ``data`` holds a text such as ``nan`` or ``inf`` where ``model`` expects a
     number: pydantic would read it as a non-finite float."""
-    out: list[Loc] = []
+    return [loc for loc, kind in _number_mistakes(model, data) if kind == "non-finite"]
+
+
+def _number_mistakes(model: Any, data: Any) -> list[tuple[Loc, str]]:
+    """Where ``data`` holds what pydantic would read as a number but a person did not
+    write as one: a text such as ``nan`` (``non-finite``), or a YAML boolean such as
+    ``yes`` or ``true`` (``boolean``: pydantic reads it as 1 or 0)."""
+    out: list[tuple[Loc, str]] = []
     _scan_texts(model, data, (), out)
     return out
 
 
-def _scan_texts(tp: Any, value: Any, loc: Loc, out: list[Loc]) -> None:
+_NUMBERS = (int, float)
+
+
+def _scan_texts(tp: Any, value: Any, loc: Loc, out: list[tuple[Loc, str]]) -> None:
     tp = _unwrap(tp)
     members = _union_members(tp)
     if members is not None:
         if isinstance(value, str):
             if float in members and str not in members and _non_finite_text(value):
-                out.append(loc)
+                out.append((loc, "non-finite"))
+            return
+        if isinstance(value, bool):
+            if bool not in members and any(m in _NUMBERS for m in members):
+                out.append((loc, "boolean"))
             return
         tp = members[0] if len(members) == 1 else _pick_member(members, None, value)
     tp = _unwrap(tp)
     if tp is None:
         return
-    if isinstance(value, str):
+    if isinstance(value, bool):
+        if tp in _NUMBERS:
+            out.append((loc, "boolean"))
+    elif isinstance(value, str):
         if tp is float and _non_finite_text(value):
-            out.append(loc)
+            out.append((loc, "non-finite"))
     elif isinstance(value, Mapping):
         if _is_model(tp) or typing.get_origin(tp) in (dict, Mapping):
             for k, v in value.items():
@@ -973,13 +990,15 @@ def validate(doc: YamlDocument, model: type[M]) -> M:
     if not isinstance(doc.data, dict):
         kind = "empty" if doc.data is None else type(doc.data).__name__
         raise DocumentError([f"{doc.path}:1:1: expected a mapping at the top level (got {kind})"])
-    texts = non_finite_texts(model, doc.data)
-    if texts:
+    mistakes = _number_mistakes(model, doc.data)
+    if mistakes:
         raise DocumentError(
             [
-                f"{doc.where_value(loc)}: {format_loc(loc)}: expected a finite number "
-                f"(got {_yaml_text(_data_at(doc.data, loc))})"
-                for loc in texts
+                f"{doc.where_value(loc)}: {format_loc(loc)}: expected "
+                f"{'a finite number' if kind == 'non-finite' else 'a number'} "
+                f"(got {_yaml_text(_data_at(doc.data, loc))}"
+                f"{'' if kind == 'non-finite' else ', a YAML boolean'})"
+                for loc, kind in mistakes
             ]
         )
     try:

@@ -62,7 +62,7 @@ def test_the_table_has_unique_names_and_every_category() -> None:
         assert (
             c.expect in (2, 3)
             or (c.category == "signals" and c.expect > 128)
-            or (c.name == "out-dash-stdout-json")
+            or c.name in ("out-dash-stdout-json", "out-no-such-dir", "image-colour-frame-converted")
         ), c.name
         assert c.argv, c.name
         if c.signal is not None:

@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from flexinspect import yamlio
 from flexinspect.errors import InputError
 from flexinspect.yamlio import DocumentError, format_loc, load_model, load_yaml, parse_yaml
+from tests.conftest import ROOT
 
 
 class Inner(BaseModel):
@@ -483,3 +484,20 @@ def test_unsafe_and_unknown_tags_are_refused(tmp_path: Path) -> None:
     for text in ("a: !!python/object/apply:os.system [ls]\n", "a: !thing 1\n"):
         with pytest.raises(InputError, match=r"r.yaml:1:4: the file is not valid YAML \(could not"):
             load_yaml(write(tmp_path, text))
+
+
+def test_a_yaml_boolean_where_a_number_is_expected_is_refused_where_it_is_written(
+    tmp_path: Path,
+) -> None:
+    from flexinspect.recipe import load_recipe
+    from flexinspect.yamlio import DocumentError
+
+    text = (ROOT / "recipes" / "soic-8.yaml").read_text().replace("    count: 8", "    count: yes")
+    path = tmp_path / "r.yaml"
+    path.write_text(text)
+    line = next(i for i, s in enumerate(text.splitlines(), 1) if "count: yes" in s)
+    with pytest.raises(DocumentError) as err:
+        load_recipe(path)
+    assert err.value.messages == [
+        f"{path}:{line}:12: inspection.leads.count: expected a number (got true, a YAML boolean)"
+    ]
