@@ -5,7 +5,7 @@ outputs, signals and misbehaving Modbus devices) through the ``flexinspect`` com
 each case in a fresh temporary directory that it writes its own input files into (copies
 of the repository's ``recipes/`` and ``fixtures/``, never the repository itself), and
 prints, per case, the exit status, the stderr lines, the wall time and the child's peak
-memory (``os.wait4``'s ``ru_maxrss`` of that one child).
+memory (the VmHWM of that one child's program, sampled while it runs).
 
 The goal (issue 8): every case gets its expected exit status (2 for bad input, 3 for a
 station fault, 128 + N for signal N) with exactly one stderr line (progress lines are
@@ -1427,10 +1427,12 @@ def _spawn(
         )
     t_signal: float | None = None
     killed = ""
+    peak = 0.0
     while True:
         pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
         if pid:
             break
+        peak = max(peak, _hwm_mb(proc.pid))
         now = time.perf_counter()
         if case.signal is not None and t_signal is None:
             text = (base / "stderr").read_bytes()
@@ -1446,7 +1448,23 @@ def _spawn(
     proc.returncode = code  # reaped here: keep Popen from waiting again
     total = t1 - t0
     elapsed = t1 - t_signal if t_signal is not None else total
-    return (None if killed else code), (elapsed, total), usage.ru_maxrss / 1024.0, killed
+    # ru_maxrss keeps the parent's peak across fork and exec (Linux records the old
+    # memory's high-water mark at exec): the child's own peak is the VmHWM of the exec'd
+    # program, sampled while it runs; ru_maxrss only when it ended before a sample.
+    mb = peak if peak > 0 else usage.ru_maxrss / 1024.0
+    return (None if killed else code), (elapsed, total), mb, killed
+
+
+def _hwm_mb(pid: int) -> float:
+    """The peak resident memory (VmHWM) of a running process's program (0 once gone)."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0.0
 
 
 def _rss_mb(pid: int) -> float:
