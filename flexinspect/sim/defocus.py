@@ -11,12 +11,22 @@ The height map is cut into layers ``defocus_layer_mm`` thick; each layer's part 
 image (image times the layer's mask) is blurred with its own sigma and the results are
 summed. That is linear in the image, so blurring a superposition of basis images equals
 the superposition of the blurred basis images exactly. Layers whose sigmas agree within
-``SIGMA_STEP_PX`` are blurred together, each over its bounding box only.
+``SIGMA_STEP_PX`` are blurred with one sigma.
+
+A layer is held as *pieces*, one per owner (a part, or the bare stage): the pixels of
+that layer on that part, in the part's own box. The blur is additive (nothing occludes
+anything), so each piece can be blurred on its own, over its box padded by the kernel's
+reach, and the results summed: the same image as blurring the whole layer at once, but a
+tray of N parts costs about the stage plus N parts' boxes, not N times the field. Pieces
+of one sigma whose padded boxes overlap enough (the union no larger than the two boxes)
+are blurred together, in one buffer; :func:`_defocus_union` is the former way, every
+sigma over the union box of its layers, kept as the reference.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -27,67 +37,146 @@ from flexinspect.sim.scene import CameraModel
 SIGMA_STEP_PX = 0.1
 _MIN_SIGMA_PX = 0.15
 
+Box = tuple[int, int, int, int]  # r0, r1, c0, c1 (half-open)
+
 
 @dataclass(frozen=True)
-class HeightLayer:
-    """One slice of the height map: its height, its mask and the mask's bounding box.
+class LayerPiece:
+    """The part of one height layer on one owner (a part or the stage), in its box.
 
-    With anti-aliased edge pixels, those pixels are 0 in ``mask``; the layer holds instead
+    With anti-aliased edge pixels, those pixels are 0 in ``mask``; the piece holds instead
     the ones its sub-samples reach (``edge_index`` into the edge pixels, at
     ``edge_rows``, ``edge_cols``) and each sub-sample's weight in this layer,
     ``edge_weight`` (n, k2): 1 / k2 where the sample lies in the layer, else 0.
     """
 
-    height_mm: float
     mask: np.ndarray  # float32, (r1 - r0, c1 - c0)
-    box: tuple[int, int, int, int]  # r0, r1, c0, c1
+    box: Box
     edge_index: np.ndarray | None = None
     edge_rows: np.ndarray | None = None
     edge_cols: np.ndarray | None = None
     edge_weight: np.ndarray | None = None
+    owner: int = 0
+
+
+@dataclass(frozen=True)
+class HeightLayer:
+    """One slice of the height map: its mean height and its pieces (disjoint, one per owner)."""
+
+    height_mm: float
+    pieces: tuple[LayerPiece, ...]
+
+    @property
+    def box(self) -> Box:
+        """The bounding box of all the pieces."""
+        return _union([p.box for p in self.pieces])
+
+
+def _union(boxes: list[Box]) -> Box:
+    return (
+        min(b[0] for b in boxes),
+        max(b[1] for b in boxes),
+        min(b[2] for b in boxes),
+        max(b[3] for b in boxes),
+    )
+
+
+def _owner_boxes(owner: np.ndarray) -> dict[int, Box]:
+    """Bounding box of the pixels of each owner value (0, the stage, included)."""
+    from skimage.measure import regionprops
+
+    boxes: dict[int, Box] = {}
+    rows = np.flatnonzero((owner == 0).any(axis=1))
+    if len(rows):
+        cols = np.flatnonzero((owner == 0).any(axis=0))
+        boxes[0] = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+    for region in regionprops(owner):
+        r0, c0, r1, c1 = region.bbox
+        boxes[int(region.label)] = (int(r0), int(r1), int(c0), int(c1))
+    return boxes
 
 
 def height_layers(
     height: np.ndarray,
     step_mm: float,
     edges: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    *,
+    owner: np.ndarray | None = None,
 ) -> list[HeightLayer]:
     """Cut the height map (mm) into layers ``step_mm`` thick (the stage plane is one).
 
     ``edges``, optional, is ``(rows, cols, heights)`` of the anti-aliased edge pixels,
     ``heights`` of shape (n, k2) the heights of each pixel's sub-samples: each sub-sample
-    belongs to the layer of its own height (see :class:`HeightLayer`), so the light of
+    belongs to the layer of its own height (see :class:`LayerPiece`), so the light of
     an edge pixel is blurred by the defocus of the surface it comes from.
+
+    ``owner``, optional, is an integer map of the same shape as ``height`` (the
+    renderer's part labels, 0 = the stage): each layer is split into one piece per owner
+    value, and an edge pixel's sub-samples go to the piece of ``owner`` at that pixel.
+    Without it every layer is one piece.
     """
     bins = np.rint(height / step_mm).astype(np.int32)
-    sub_bins = None
-    values = np.unique(bins)
+    if owner is None:
+        owner = np.zeros(bins.shape, np.int32)
+    rr = cc = sub_h = sub_bins = None
+    is_edge = None
+    k2 = 1
     if edges is not None and len(edges[0]):
         rr, cc, sub_h = edges
         sub_bins = np.rint(sub_h / step_mm).astype(np.int32)
-        values = np.union1d(values, np.unique(sub_bins))
         k2 = sub_bins.shape[1]
+        is_edge = np.zeros(bins.shape, bool)
+        is_edge[rr, cc] = True
+    # Per layer (bin): its pieces, and the sum and count of its heights for the mean.
+    found: dict[int, list[LayerPiece]] = {}
+    sums: dict[int, list[float]] = {}
+    for o, (r0, r1, c0, c1) in sorted(_owner_boxes(owner).items()):
+        own = owner[r0:r1, c0:c1] == o
+        crop_bins = bins[r0:r1, c0:c1]
+        crop_h = height[r0:r1, c0:c1]
+        pixels = own if is_edge is None else own & ~is_edge[r0:r1, c0:c1]
+        values = np.unique(crop_bins[pixels])
+        e_idx = None
+        if sub_bins is not None:
+            assert rr is not None and cc is not None and sub_h is not None
+            e_idx = np.flatnonzero(owner[rr, cc] == o)
+            values = np.union1d(values, np.unique(sub_bins[e_idx]))
+        for b in values:
+            m = pixels & (crop_bins == b)
+            m_any = m if e_idx is None else m.copy()
+            idx = inside = None
+            if e_idx is not None:
+                assert rr is not None and cc is not None and sub_bins is not None
+                inside_all = sub_bins[e_idx] == b
+                sel = inside_all.any(axis=1)
+                idx = e_idx[sel]
+                inside = inside_all[sel]
+                m_any[rr[idx] - r0, cc[idx] - c0] = True
+            prow = np.flatnonzero(m_any.any(axis=1))
+            pcol = np.flatnonzero(m_any.any(axis=0))
+            a0, a1 = int(prow[0]), int(prow[-1]) + 1
+            b0, b1 = int(pcol[0]), int(pcol[-1]) + 1
+            box = (r0 + a0, r0 + a1, c0 + b0, c0 + b1)
+            crop = m[a0:a1, b0:b1].astype(np.float32)
+            acc = sums.setdefault(int(b), [0.0, 0.0, 0.0, 0.0])
+            hs = crop_h[m]
+            acc[0] += float(hs.sum(dtype=np.float64))
+            acc[1] += hs.size
+            if idx is None or inside is None:
+                found.setdefault(int(b), []).append(LayerPiece(crop, box, owner=o))
+                continue
+            assert rr is not None and cc is not None and sub_h is not None
+            sh = sub_h[idx][inside]
+            acc[2] += float(sh.sum(dtype=np.float64))
+            acc[3] += sh.size
+            weight = inside.astype(np.float32) / np.float32(k2)
+            piece = LayerPiece(crop, box, idx, rr[idx], cc[idx], weight, o)
+            found.setdefault(int(b), []).append(piece)
     layers = []
-    for b in values:
-        m = bins == b
-        if sub_bins is None:
-            m_any = m
-        else:
-            m[rr, cc] = False
-            inside = sub_bins == b
-            idx = np.flatnonzero(inside.any(axis=1))
-            m_any = m.copy()
-            m_any[rr[idx], cc[idx]] = True
-        rows = np.flatnonzero(m_any.any(axis=1))
-        cols = np.flatnonzero(m_any.any(axis=0))
-        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-        crop = m[r0:r1, c0:c1].astype(np.float32)
-        if sub_bins is None:
-            layers.append(HeightLayer(float(height[m].mean()), crop, (r0, r1, c0, c1)))
-            continue
-        weight = inside[idx].astype(np.float32) / np.float32(k2)
-        h = float(height[m].mean()) if m.any() else float(sub_h[inside].mean())
-        layers.append(HeightLayer(h, crop, (r0, r1, c0, c1), idx, rr[idx], cc[idx], weight))
+    for b in sorted(found):
+        s, n, es, en = sums[b]
+        h = s / n if n else es / en
+        layers.append(HeightLayer(h, tuple(found[b])))
     return layers
 
 
@@ -103,6 +192,70 @@ def focal_height(camera: CameraModel, z_mm: float) -> float:
     return z_mm + camera.focal_height_at_zero_mm
 
 
+def _margin(sigma: float) -> int:
+    """How far (pixels) the kernel of ``sigma`` reaches: OpenCV's radius is at most 4 sigma + 1."""
+    return math.ceil(4 * sigma) + 1 if sigma >= _MIN_SIGMA_PX else 0
+
+
+def _area(b: Box) -> int:
+    return (b[1] - b[0]) * (b[3] - b[2])
+
+
+def _pad(b: Box, margin: int, rows: int, cols: int) -> Box:
+    return (
+        max(b[0] - margin, 0),
+        min(b[1] + margin, rows),
+        max(b[2] - margin, 0),
+        min(b[3] + margin, cols),
+    )
+
+
+Cluster = tuple[Box, list[LayerPiece]]
+
+
+def _clusters_per_piece(pieces: list[LayerPiece], margin: int, rows: int, cols: int) -> list[Cluster]:
+    """Clusters of padded piece boxes of one sigma, each blurred in one buffer.
+
+    A piece joins a cluster of its own owner when their union box is no larger than the
+    two boxes (boxes that do not overlap never qualify); then every cluster that lies
+    inside the largest one (the stage's, when the stage is in this sigma: the whole
+    field) joins it.
+    """
+    per_owner: dict[int, list[Cluster]] = {}
+    for box, piece in sorted(
+        ((_pad(p.box, margin, rows, cols), p) for p in pieces), key=lambda bp: -_area(bp[0])
+    ):
+        out = per_owner.setdefault(piece.owner, [])
+        a = _area(box)
+        for k, (cbox, members) in enumerate(out):
+            u = _union([cbox, box])
+            if _area(u) <= _area(cbox) + a:
+                members.append(piece)
+                out[k] = (u, members)
+                break
+        else:
+            out.append((box, [piece]))
+    clusters = [c for cs in per_owner.values() for c in cs]
+    if len(clusters) < 2:
+        return clusters
+    big = max(range(len(clusters)), key=lambda k: _area(clusters[k][0]))
+    (R0, R1, C0, C1), members = clusters[big]
+    rest: list[Cluster] = [clusters[big]]
+    for k, (box, group) in enumerate(clusters):
+        if k == big:
+            continue
+        if R0 <= box[0] and box[1] <= R1 and C0 <= box[2] and box[3] <= C1:
+            members.extend(group)
+        else:
+            rest.append((box, group))
+    return rest
+
+
+def _clusters_union(pieces: list[LayerPiece], margin: int, rows: int, cols: int) -> list[Cluster]:
+    """One cluster: the union box of all the pieces, padded (the former way)."""
+    return [(_pad(_union([p.box for p in pieces]), margin, rows, cols), pieces)]
+
+
 def defocus(
     images: np.ndarray,
     layers: list[HeightLayer],
@@ -114,8 +267,29 @@ def defocus(
     ``sigmas[i]`` is the Gaussian sigma in pixels of ``layers[i]``. ``edge_samples``
     (n, k2), for a 2-D image, is the radiance of the sub-samples of the anti-aliased
     edge pixels the layers refer to; without it an edge pixel's value is shared among
-    the layers by their coverage. Linear in ``images`` (and ``edge_samples``).
+    the layers by their coverage. Linear in ``images`` (and ``edge_samples``). Each
+    layer's pieces blur over their own padded boxes (see the module's docstring).
     """
+    return _defocus(images, layers, sigmas, edge_samples, _clusters_per_piece)
+
+
+def _defocus_union(
+    images: np.ndarray,
+    layers: list[HeightLayer],
+    sigmas: list[float],
+    edge_samples: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`defocus` as it was: each sigma over the union box of its layers (the reference)."""
+    return _defocus(images, layers, sigmas, edge_samples, _clusters_union)
+
+
+def _defocus(
+    images: np.ndarray,
+    layers: list[HeightLayer],
+    sigmas: list[float],
+    edge_samples: np.ndarray | None,
+    cluster: Callable[[list[LayerPiece], int, int, int], list[Cluster]],
+) -> np.ndarray:
     if len(layers) != len(sigmas):
         raise ValueError("need one sigma per layer")
     rows, cols = images.shape[:2]
@@ -125,34 +299,33 @@ def defocus(
         groups.setdefault(round(s / SIGMA_STEP_PX), []).append(i)
     for key, members in groups.items():
         sigma = key * SIGMA_STEP_PX
-        r0 = min(layers[i].box[0] for i in members)
-        r1 = max(layers[i].box[1] for i in members)
-        c0 = min(layers[i].box[2] for i in members)
-        c1 = max(layers[i].box[3] for i in members)
-        margin = math.ceil(4 * sigma) + 1 if sigma >= _MIN_SIGMA_PX else 0
-        R0, R1 = max(r0 - margin, 0), min(r1 + margin, rows)
-        C0, C1 = max(c0 - margin, 0), min(c1 + margin, cols)
-        mask = np.zeros((R1 - R0, C1 - C0), np.float32)
-        for i in members:
-            a0, a1, b0, b1 = layers[i].box
-            mask[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0] += layers[i].mask
-        crop = images[R0:R1, C0:C1]
-        part = crop * (mask[..., None] if crop.ndim == 3 else mask)
-        for i in members:
-            layer = layers[i]
-            if layer.edge_weight is None or layer.edge_index is None:
-                continue
-            assert layer.edge_rows is not None and layer.edge_cols is not None
-            er, ec = layer.edge_rows - R0, layer.edge_cols - C0
-            if edge_samples is not None and crop.ndim == 2:
-                value = (edge_samples[layer.edge_index] * layer.edge_weight).sum(axis=1)
-            else:
-                cover = layer.edge_weight.sum(axis=1)
-                value = crop[er, ec] * (cover[:, None] if crop.ndim == 3 else cover)
-            part[er, ec] += value
-        if sigma >= _MIN_SIGMA_PX:
-            part = cv2.GaussianBlur(part, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
-            if part.ndim != crop.ndim:  # cv2 drops a single channel
-                part = part[..., None]
-        out[R0:R1, C0:C1] += part
+        pieces = [p for i in members for p in layers[i].pieces]
+        for (R0, R1, C0, C1), group in cluster(pieces, _margin(sigma), rows, cols):
+            part = np.zeros((R1 - R0, C1 - C0, *images.shape[2:]), np.float32)
+            for k, p in enumerate(group):
+                a0, a1, b0, b1 = p.box
+                crop = images[a0:a1, b0:b1]
+                mask = p.mask[..., None] if crop.ndim == 3 else p.mask
+                dst = part[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0]
+                if k == 0:  # onto zeros: no temporary
+                    np.multiply(crop, mask, out=dst)
+                else:
+                    dst += crop * mask
+            for p in group:
+                if p.edge_weight is None or p.edge_index is None:
+                    continue
+                assert p.edge_rows is not None and p.edge_cols is not None
+                er, ec = p.edge_rows - R0, p.edge_cols - C0
+                if edge_samples is not None and images.ndim == 2:
+                    value = (edge_samples[p.edge_index] * p.edge_weight).sum(axis=1)
+                else:
+                    cover = p.edge_weight.sum(axis=1)
+                    px = images[p.edge_rows, p.edge_cols]
+                    value = px * (cover[:, None] if images.ndim == 3 else cover)
+                part[er, ec] += value
+            if sigma >= _MIN_SIGMA_PX:
+                part = cv2.GaussianBlur(part, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+                if part.ndim != images.ndim:  # cv2 drops a single channel
+                    part = part[..., None]
+            out[R0:R1, C0:C1] += part
     return out

@@ -32,7 +32,13 @@ import cv2
 import numpy as np
 
 from flexinspect.lightstate import BACKLIGHT, PROJECTOR, LightState, basis_sources
-from flexinspect.sim.defocus import blur_sigma_px, defocus, focal_height, height_layers
+from flexinspect.sim.defocus import (
+    HeightLayer,
+    blur_sigma_px,
+    defocus,
+    focal_height,
+    height_layers,
+)
 from flexinspect.sim.geometry import PartGeometry, SceneRasters, build_part, rasterize
 from flexinspect.sim.optics import ring_sources, shade
 from flexinspect.sim.scene import Scene
@@ -59,6 +65,9 @@ class SceneRenderer:
         Bound of the LRU cache of defocused basis images (per source and z).
     """
 
+    # The defocus of one basis image (``bench/simulate.py`` swaps in the former one).
+    _defocus = staticmethod(defocus)
+
     def __init__(self, scene: Scene, *, cache_bytes: int = _DEFAULT_CACHE_BYTES) -> None:
         self.scene = scene
         self.library = scene.library()
@@ -69,12 +78,7 @@ class SceneRenderer:
         self.rasters: SceneRasters = rasterize(
             scene.camera, scene.stage.material, scene.parts, self.parts
         )
-        edges = self.rasters.edges
-        self.layers = height_layers(
-            self.rasters.height,
-            scene.camera.defocus_layer_mm,
-            None if edges is None else (edges.rows, edges.cols, edges.height.reshape(-1, edges.k2)),
-        )
+        self.layers = self._height_layers()
         self._radiance: dict[str, np.ndarray] = {}
         self._edge_radiance: dict[str, np.ndarray | None] = {}
         self._cache: OrderedDict[tuple[str, float], np.ndarray] = OrderedDict()
@@ -288,6 +292,27 @@ class SceneRenderer:
 
     # -- defocus and cache ------------------------------------------------------------
 
+    def _height_layers(self) -> list[HeightLayer]:
+        """The defocus layers, split per part: each part's layers blur over its own box.
+
+        The owner of a pixel is its part label (0 = the stage); an edge pixel belongs to
+        the highest label among its centre and its sub-samples, so a part's piece also
+        holds the edge pixels whose centre falls on the stage.
+        """
+        r = self.rasters
+        e = r.edges
+        owner = r.label.astype(np.int32)
+        if e is None:
+            return height_layers(r.height, self.scene.camera.defocus_layer_mm, owner=owner)
+        sub_labels = e.label.reshape(-1, e.k2).max(axis=1)
+        owner[e.rows, e.cols] = np.maximum(owner[e.rows, e.cols], sub_labels)
+        return height_layers(
+            r.height,
+            self.scene.camera.defocus_layer_mm,
+            (e.rows, e.cols, e.height.reshape(-1, e.k2)),
+            owner=owner,
+        )
+
     def sigmas(self, z_mm: float) -> list[float]:
         """Blur sigma (pixels) of each height layer with the z stage at ``z_mm``."""
         cam = self.scene.camera
@@ -301,7 +326,7 @@ class SceneRenderer:
         if img is not None:
             self._cache.move_to_end(key)
             return img
-        img = defocus(
+        img = self._defocus(
             self.radiance(source), self.layers, self.sigmas(z_mm), self.edge_radiance(source)
         )
         img.setflags(write=False)
