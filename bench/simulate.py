@@ -22,12 +22,13 @@ render: the goal is that render cost nearly flat in N. ``--run`` also times a wh
 simulated run (the shipped recipes) per tray, once per defocus: minutes.
 
 Usage: ``python bench/simulate.py [SCENE] [--repeat N] [--trays 4,16,36]
-[--tray-repeat 3] [--run]``. Prints, never asserts.
+[--tray-repeat 5] [--trays-only] [--run]``. Prints, never asserts.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import platform
@@ -43,7 +44,7 @@ import numpy as np
 from flexinspect.lightstate import LightState
 from flexinspect.sim.defocus import _defocus_union
 from flexinspect.sim.render import SceneRenderer
-from flexinspect.sim.scene import Scene, load_scene
+from flexinspect.sim.scene import Scene, check_scene, load_scene
 from flexinspect.station.simulated import SimulatedCamera, SimulatedStation
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,7 +56,9 @@ TRAY_FIELD = (2448, 2048)
 TRAY_PIXEL_MM = 0.025  # 61.2 x 51.2 mm: a 6 x 6 grid has 10.2 x 8.5 mm cells
 
 
-def tray_scene(n: int, *, size: tuple[int, int] = TRAY_FIELD, pixel_mm: float = TRAY_PIXEL_MM) -> Scene:
+def tray_scene(
+    n: int, *, size: tuple[int, int] = TRAY_FIELD, pixel_mm: float = TRAY_PIXEL_MM
+) -> Scene:
     """A tray of ``n`` parts (a square number) on a grid filling the field.
 
     Part k is of family ``TRAY_FAMILIES[k % 3]``, seated at ``TRAY_SEATS[k % 4]`` mm,
@@ -81,8 +84,6 @@ def tray_scene(n: int, *, size: tuple[int, int] = TRAY_FIELD, pixel_mm: float = 
                 "z_offset_mm": TRAY_SEATS[k % len(TRAY_SEATS)],
             }
         )
-    from flexinspect.sim.scene import check_scene
-
     scene = Scene.model_validate(
         {
             "name": f"tray-{n}",
@@ -157,66 +158,81 @@ def scene_bench(path: str, repeat: int) -> None:
     print(f"ratio cached grab / PNG decode: {t_grab / t_png:.2f} (<= 1: a grab is no dearer)")
 
 
-def tray_bench(sizes: list[int], repeat: int) -> None:
+def tray_bench(sizes: list[int], repeat: int) -> list[tuple[int, float, float]]:
+    """Per tray size: (parts, per-part s, union s) of a render at a new z, medians.
+
+    The renders are interleaved (each round visits every tray and both defoci at the
+    same new z), so a change in the machine's load falls on all of them alike.
+    """
     state = LightState.all_leds(3)
-    print(f"\ntrays on a {TRAY_FIELD[0]} x {TRAY_FIELD[1]} field ({TRAY_PIXEL_MM} mm/px):")
-    print("render at a new z (all layers on, clear: 3 sources defocused), median of "
-          f"{repeat}, per-part defocus vs the former union-box defocus")  # fmt: skip
-    print(f"{'parts':>5} {'pieces':>7} {'per-part ms':>12} {'union ms':>10} {'ratio':>7} "
-          f"{'max rel diff':>13}")  # fmt: skip
-    base: float | None = None
+    print(f"\ntrays on a {TRAY_FIELD[0]} x {TRAY_FIELD[1]} field ({TRAY_PIXEL_MM} mm/px): "
+          f"a render at a new z (all layers on, clear: 3 sources defocused), median of "
+          f"{repeat} rounds, interleaved")  # fmt: skip
+    renderers = {}
     for n in sizes:
         scene = tray_scene(n)
-        new, old = SceneRenderer(scene), UnionRenderer(scene)
-        for r in (new, old):  # shading is not what is measured
-            for s in state.source_weights():
-                r.radiance(s)
-        zs = np.linspace(0.05, 4.0, 2 * repeat + 1)
-        t_new, t_old = [], []
-        diff = 0.0
-        for k in range(repeat):
-            for r, times, z in ((new, t_new, zs[2 * k]), (old, t_old, zs[2 * k + 1])):
+        pair = (SceneRenderer(scene, cache_bytes=2**26), UnionRenderer(scene, cache_bytes=2**26))
+        for r in pair:  # shading and the first defocus are not what is measured
+            r.compose(state, -1.0)
+        renderers[n] = pair
+    zs = np.linspace(0.05, 4.0, repeat)
+    times: dict[tuple[int, int], list[float]] = {}
+    for z in zs:
+        for n in sizes:
+            for k, r in enumerate(renderers[n]):
                 t = time.perf_counter()
                 r.compose(state, float(z))
-                times.append(time.perf_counter() - t)
-        z = float(zs[-1])
-        a, b = new.compose(state, z), old.compose(state, z)
+                times.setdefault((n, k), []).append(time.perf_counter() - t)
+    print(f"{'parts':>5} {'pieces':>7} {'per-part ms':>12} {'union ms':>9} {'ratio':>6} "
+          f"{'per-part/' + str(sizes[0]):>11} {'union/' + str(sizes[0]):>8} "
+          f"{'max rel diff':>13}")  # fmt: skip
+    results = []
+    for n in sizes:
+        new, old = renderers[n]
+        mn, mo = statistics.median(times[n, 0]), statistics.median(times[n, 1])
+        m0, o0 = statistics.median(times[sizes[0], 0]), statistics.median(times[sizes[0], 1])
+        a, b = new.compose(state, float(zs[-1])), old.compose(state, float(zs[-1]))  # cached
         diff = float(np.abs(a - b).max() / np.abs(b).max())
-        mn, mo = statistics.median(t_new), statistics.median(t_old)
-        base = base or mn
         pieces = sum(len(layer.pieces) for layer in new.layers)
-        print(f"{n:>5} {pieces:>7} {mn * 1e3:>12.0f} {mo * 1e3:>10.0f} {mn / mo:>7.2f} "
-              f"{diff:>13.1e}")  # fmt: skip
-    print("(a run grabs each chip at several new z: its cost per chip follows the render's)")
+        print(f"{n:>5} {pieces:>7} {mn * 1e3:>12.0f} {mo * 1e3:>9.0f} {mn / mo:>6.2f} "
+              f"{mn / m0:>11.2f} {mo / o0:>8.2f} {diff:>13.1e}")  # fmt: skip
+        results.append((n, mn, mo))
+    print("(a run grabs every chip at several new z, so its cost per chip follows a render's)")
+    return results
 
 
 def run_bench(sizes: list[int]) -> None:
+    """A whole simulated run per tray (the shipped recipes), once per defocus: s per chip."""
+    from unittest import mock
+
+    import yaml
+
     from flexinspect.job import run_job
     from flexinspect.report import Source
     from flexinspect.station.open import open_simulated
 
     recipes: list[str | Path] = sorted((ROOT / "recipes").glob("*.yaml"))
-    print("\nwhole simulated runs (shipped recipes), s per chip, once per defocus:")
+    print("\nwhole simulated runs (the shipped recipes), s per chip, one run per defocus:")
     print(f"{'parts':>5} {'per-part':>9} {'union':>9} {'ratio':>7}")
-    import yaml
-
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
-            scene = tray_scene(n)
             path = Path(tmp) / f"tray-{n}.yaml"
-            path.write_text(yaml.safe_dump(scene.model_dump(mode="json")))
+            path.write_text(yaml.safe_dump(tray_scene(n).model_dump(mode="json")))
             per_chip = []
-            for cls in (SceneRenderer, UnionRenderer):
-                saved = SceneRenderer._defocus
-                SceneRenderer._defocus = cls._defocus  # the station builds a SceneRenderer
-                try:
+            for fn in (SceneRenderer._defocus, _defocus_union):
+                # the station builds its own SceneRenderer: swap the defocus on the class
+                with mock.patch.object(SceneRenderer, "_defocus", staticmethod(fn)):
                     t = time.perf_counter()
-                    result = run_job(recipes, lambda: open_simulated(path),
-                                     Source(kind="simulate", path=str(path)), Path(tmp) / "out")  # fmt: skip
-                    per_chip.append((time.perf_counter() - t) / max(len(result.report.chips), 1))
-                finally:
-                    SceneRenderer._defocus = saved
-            print(f"{n:>5} {per_chip[0]:>9.2f} {per_chip[1]:>9.2f} {per_chip[0] / per_chip[1]:>7.2f}")
+                    result = run_job(
+                        recipes,
+                        functools.partial(open_simulated, path),
+                        Source(kind="simulate", path=str(path)),
+                        Path(tmp) / "out",
+                    )
+                    wall = time.perf_counter() - t
+                per_chip.append(wall / max(len(result.report.chips), 1))
+            new, old = per_chip
+            print(f"{n:>5} {new:>9.2f} {old:>9.2f} {new / old:>7.2f}")
 
 
 def main() -> None:
@@ -224,10 +240,12 @@ def main() -> None:
     parser.add_argument("scene", nargs="?", default=str(ROOT / "fixtures/scenes/paper-fig11.yaml"))
     parser.add_argument("--repeat", type=int, default=20)
     parser.add_argument("--trays", default="4,16,36", help="tray sizes (square numbers), or ''")
-    parser.add_argument("--tray-repeat", type=int, default=3)
+    parser.add_argument("--tray-repeat", type=int, default=5)
     parser.add_argument("--run", action="store_true", help="also time whole simulated runs")
+    parser.add_argument("--trays-only", action="store_true", help="skip the scene's benchmark")
     args = parser.parse_args()
-    scene_bench(args.scene, args.repeat)
+    if not args.trays_only:
+        scene_bench(args.scene, args.repeat)
     sizes = [int(s) for s in args.trays.split(",") if s.strip()]
     if sizes:
         tray_bench(sizes, args.tray_repeat)

@@ -26,7 +26,6 @@ sigma over the union box of its layers, kept as the reference.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -36,6 +35,7 @@ from flexinspect.sim.scene import CameraModel
 
 SIGMA_STEP_PX = 0.1
 _MIN_SIGMA_PX = 0.15
+_SPARSE = 0.25  # a piece covering less of its box than this lists its pixels
 
 Box = tuple[int, int, int, int]  # r0, r1, c0, c1 (half-open)
 
@@ -57,6 +57,9 @@ class LayerPiece:
     edge_cols: np.ndarray | None = None
     edge_weight: np.ndarray | None = None
     owner: int = 0
+    # A sparse piece (a ring, a row of lead tips) also lists its pixels, absolute
+    # (rows, cols): copying them costs their number, not the box's area.
+    pixels: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -134,15 +137,15 @@ def height_layers(
         own = owner[r0:r1, c0:c1] == o
         crop_bins = bins[r0:r1, c0:c1]
         crop_h = height[r0:r1, c0:c1]
-        pixels = own if is_edge is None else own & ~is_edge[r0:r1, c0:c1]
-        values = np.unique(crop_bins[pixels])
+        plain = own if is_edge is None else own & ~is_edge[r0:r1, c0:c1]
+        values = np.unique(crop_bins[plain])
         e_idx = None
         if sub_bins is not None:
             assert rr is not None and cc is not None and sub_h is not None
             e_idx = np.flatnonzero(owner[rr, cc] == o)
             values = np.union1d(values, np.unique(sub_bins[e_idx]))
         for b in values:
-            m = pixels & (crop_bins == b)
+            m = plain & (crop_bins == b)
             m_any = m if e_idx is None else m.copy()
             idx = inside = None
             if e_idx is not None:
@@ -158,19 +161,23 @@ def height_layers(
             b0, b1 = int(pcol[0]), int(pcol[-1]) + 1
             box = (r0 + a0, r0 + a1, c0 + b0, c0 + b1)
             crop = m[a0:a1, b0:b1].astype(np.float32)
+            listed = None
+            if np.count_nonzero(m) < _SPARSE * crop.size:
+                pr, pc = np.nonzero(m)
+                listed = (pr + r0, pc + c0)
             acc = sums.setdefault(int(b), [0.0, 0.0, 0.0, 0.0])
             hs = crop_h[m]
             acc[0] += float(hs.sum(dtype=np.float64))
             acc[1] += hs.size
             if idx is None or inside is None:
-                found.setdefault(int(b), []).append(LayerPiece(crop, box, owner=o))
+                found.setdefault(int(b), []).append(LayerPiece(crop, box, owner=o, pixels=listed))
                 continue
             assert rr is not None and cc is not None and sub_h is not None
             sh = sub_h[idx][inside]
             acc[2] += float(sh.sum(dtype=np.float64))
             acc[3] += sh.size
             weight = inside.astype(np.float32) / np.float32(k2)
-            piece = LayerPiece(crop, box, idx, rr[idx], cc[idx], weight, o)
+            piece = LayerPiece(crop, box, idx, rr[idx], cc[idx], weight, o, listed)
             found.setdefault(int(b), []).append(piece)
     layers = []
     for b in sorted(found):
@@ -210,41 +217,40 @@ def _pad(b: Box, margin: int, rows: int, cols: int) -> Box:
     )
 
 
-Cluster = tuple[Box, list[LayerPiece]]
+Cluster = tuple[Box, list[int]]  # a padded box and the indices of the pieces in it
 
 
-def _clusters_per_piece(pieces: list[LayerPiece], margin: int, rows: int, cols: int) -> list[Cluster]:
+def _clusters_per_piece(
+    pieces: list[LayerPiece], margin: int, rows: int, cols: int
+) -> list[Cluster]:
     """Clusters of padded piece boxes of one sigma, each blurred in one buffer.
 
     A piece joins a cluster of its own owner when their union box is no larger than the
     two boxes (boxes that do not overlap never qualify); then every cluster that lies
     inside the largest one (the stage's, when the stage is in this sigma: the whole
-    field) joins it.
+    field) joins it. Returns (padded box, indices into ``pieces``), largest first.
     """
+    padded = [_pad(p.box, margin, rows, cols) for p in pieces]
     per_owner: dict[int, list[Cluster]] = {}
-    for box, piece in sorted(
-        ((_pad(p.box, margin, rows, cols), p) for p in pieces), key=lambda bp: -_area(bp[0])
-    ):
-        out = per_owner.setdefault(piece.owner, [])
+    for k in sorted(range(len(pieces)), key=lambda k: -_area(padded[k])):
+        box = padded[k]
+        out = per_owner.setdefault(pieces[k].owner, [])
         a = _area(box)
-        for k, (cbox, members) in enumerate(out):
+        for c, (cbox, members) in enumerate(out):
             u = _union([cbox, box])
             if _area(u) <= _area(cbox) + a:
-                members.append(piece)
-                out[k] = (u, members)
+                members.append(k)
+                out[c] = (u, members)
                 break
         else:
-            out.append((box, [piece]))
-    clusters = [c for cs in per_owner.values() for c in cs]
+            out.append((box, [k]))
+    clusters = sorted((c for cs in per_owner.values() for c in cs), key=lambda c: -_area(c[0]))
     if len(clusters) < 2:
         return clusters
-    big = max(range(len(clusters)), key=lambda k: _area(clusters[k][0]))
-    (R0, R1, C0, C1), members = clusters[big]
-    rest: list[Cluster] = [clusters[big]]
-    for k, (box, group) in enumerate(clusters):
-        if k == big:
-            continue
-        if R0 <= box[0] and box[1] <= R1 and C0 <= box[2] and box[3] <= C1:
+    (R0, R1, C0, C1), members = clusters[0]
+    rest: list[Cluster] = [clusters[0]]
+    for box, group in clusters[1:]:
+        if box[0] >= R0 and box[1] <= R1 and box[2] >= C0 and box[3] <= C1:
             members.extend(group)
         else:
             rest.append((box, group))
@@ -253,7 +259,63 @@ def _clusters_per_piece(pieces: list[LayerPiece], margin: int, rows: int, cols: 
 
 def _clusters_union(pieces: list[LayerPiece], margin: int, rows: int, cols: int) -> list[Cluster]:
     """One cluster: the union box of all the pieces, padded (the former way)."""
-    return [(_pad(_union([p.box for p in pieces]), margin, rows, cols), pieces)]
+    return [(_pad(_union([p.box for p in pieces]), margin, rows, cols), list(range(len(pieces))))]
+
+
+@dataclass(frozen=True)
+class LayerLight:
+    """What one image puts into each piece of the layers; the same at every focus.
+
+    ``edge[i][j]``: the share of the edge pixels' light of ``layers[i].pieces[j]`` (None
+    where it holds no edge pixels); ``dark[i][j]``: that piece gets no light at all (the
+    backlight's image is 0 on every part), so blurring it can be skipped.
+    """
+
+    edge: list[list[np.ndarray | None]]
+    dark: list[list[bool]]
+
+
+def layer_light(
+    images: np.ndarray, layers: list[HeightLayer], edge_samples: np.ndarray | None = None
+) -> LayerLight:
+    """The :class:`LayerLight` of ``images`` (and its edge sub-samples' radiance, (n, k2)).
+
+    A renderer computes it once per source and hands it to every :func:`defocus` of it.
+    """
+    images = np.asarray(images, np.float32)
+    edge = _edge_values(images, layers, edge_samples)
+    dark = []
+    for layer, values in zip(layers, edge, strict=True):
+        flags = []
+        for p, v in zip(layer.pieces, values, strict=True):
+            a0, a1, b0, b1 = p.box
+            crop = images[a0:a1, b0:b1]
+            lit = np.any(crop * (p.mask[..., None] if crop.ndim == 3 else p.mask))
+            flags.append(not lit and (v is None or not np.any(v)))
+        dark.append(flags)
+    return LayerLight(edge, dark)
+
+
+def _edge_values(
+    images: np.ndarray, layers: list[HeightLayer], edge_samples: np.ndarray | None
+) -> list[list[np.ndarray | None]]:
+    """Each piece's share of its edge pixels' light: from the sub-samples' radiance where
+    given (a 2-D image), else the pixel's value shared by the sub-samples' coverage."""
+    out: list[list[np.ndarray | None]] = []
+    for layer in layers:
+        values: list[np.ndarray | None] = []
+        for p in layer.pieces:
+            if p.edge_weight is None or p.edge_index is None:
+                values.append(None)
+            elif edge_samples is not None and images.ndim == 2:
+                values.append((edge_samples[p.edge_index] * p.edge_weight).sum(axis=1))
+            else:
+                assert p.edge_rows is not None and p.edge_cols is not None
+                cover = p.edge_weight.sum(axis=1)
+                px = images[p.edge_rows, p.edge_cols]
+                values.append(px * (cover[:, None] if images.ndim == 3 else cover))
+        out.append(values)
+    return out
 
 
 def defocus(
@@ -261,16 +323,20 @@ def defocus(
     layers: list[HeightLayer],
     sigmas: list[float],
     edge_samples: np.ndarray | None = None,
+    *,
+    light: LayerLight | None = None,
 ) -> np.ndarray:
     """Blur ``images`` (rows, cols) or (rows, cols, channels) layer by layer.
 
     ``sigmas[i]`` is the Gaussian sigma in pixels of ``layers[i]``. ``edge_samples``
     (n, k2), for a 2-D image, is the radiance of the sub-samples of the anti-aliased
     edge pixels the layers refer to; without it an edge pixel's value is shared among
-    the layers by their coverage. Linear in ``images`` (and ``edge_samples``). Each
-    layer's pieces blur over their own padded boxes (see the module's docstring).
+    the layers by their coverage. ``light``, optional, is :func:`layer_light` of the same
+    image and samples, computed once for many sigmas. Linear in ``images`` (and
+    ``edge_samples``). Each layer's pieces blur over their own padded boxes (see the
+    module's docstring).
     """
-    return _defocus(images, layers, sigmas, edge_samples, _clusters_per_piece)
+    return _defocus(images, layers, sigmas, edge_samples, light, per_piece=True)
 
 
 def _defocus_union(
@@ -278,9 +344,11 @@ def _defocus_union(
     layers: list[HeightLayer],
     sigmas: list[float],
     edge_samples: np.ndarray | None = None,
+    *,
+    light: LayerLight | None = None,
 ) -> np.ndarray:
     """:func:`defocus` as it was: each sigma over the union box of its layers (the reference)."""
-    return _defocus(images, layers, sigmas, edge_samples, _clusters_union)
+    return _defocus(images, layers, sigmas, edge_samples, light, per_piece=False)
 
 
 def _defocus(
@@ -288,44 +356,83 @@ def _defocus(
     layers: list[HeightLayer],
     sigmas: list[float],
     edge_samples: np.ndarray | None,
-    cluster: Callable[[list[LayerPiece], int, int, int], list[Cluster]],
+    light: LayerLight | None,
+    *,
+    per_piece: bool,
 ) -> np.ndarray:
     if len(layers) != len(sigmas):
         raise ValueError("need one sigma per layer")
+    images = np.asarray(images, np.float32)
     rows, cols = images.shape[:2]
-    out = np.zeros(images.shape, np.float32)
+    channels = images.shape[2:]
+    edge = light.edge if light is not None else _edge_values(images, layers, edge_samples)
+    dark = light.dark if light is not None and per_piece else None
+    cluster = _clusters_per_piece if per_piece else _clusters_union
+    out: np.ndarray | None = None
+    scratch = np.empty(0, np.float32)  # reused buffers for the clusters' light
     groups: dict[int, list[int]] = {}
     for i, s in enumerate(sigmas):
         groups.setdefault(round(s / SIGMA_STEP_PX), []).append(i)
     for key, members in groups.items():
         sigma = key * SIGMA_STEP_PX
-        pieces = [p for i in members for p in layers[i].pieces]
-        for (R0, R1, C0, C1), group in cluster(pieces, _margin(sigma), rows, cols):
-            part = np.zeros((R1 - R0, C1 - C0, *images.shape[2:]), np.float32)
-            for k, p in enumerate(group):
+        where = [
+            (i, j)
+            for i in members
+            for j in range(len(layers[i].pieces))
+            if dark is None or not dark[i][j]
+        ]
+        if not where:
+            continue
+        pieces = [layers[i].pieces[j] for i, j in where]
+        for box, group in cluster(pieces, _margin(sigma), rows, cols):
+            R0, R1, C0, C1 = box
+            shape = (R1 - R0, C1 - C0, *channels)
+            whole = shape == images.shape
+            first = pieces[group[0]]
+            fills = first.box == box
+            if whole:  # a fresh buffer: it becomes the output
+                part = np.zeros(shape, np.float32) if not fills else np.empty(shape, np.float32)
+            else:
+                size = math.prod(shape)
+                if scratch.size < size:
+                    scratch = np.empty(size, np.float32)
+                part = scratch[:size].reshape(shape)
+                if not fills:
+                    part.fill(0.0)
+            for n, k in enumerate(group):
+                p = pieces[k]
+                if p.pixels is not None and not (n == 0 and fills):
+                    pr, pc = p.pixels
+                    part[pr - R0, pc - C0] += images[pr, pc]
+                    continue
                 a0, a1, b0, b1 = p.box
                 crop = images[a0:a1, b0:b1]
                 mask = p.mask[..., None] if crop.ndim == 3 else p.mask
                 dst = part[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0]
-                if k == 0:  # onto zeros: no temporary
+                if n == 0:  # onto zeros, or filling the buffer: no temporary
                     np.multiply(crop, mask, out=dst)
                 else:
                     dst += crop * mask
-            for p in group:
-                if p.edge_weight is None or p.edge_index is None:
+            for k in group:
+                p = pieces[k]
+                i, j = where[k]
+                value = edge[i][j]
+                if value is None:
                     continue
                 assert p.edge_rows is not None and p.edge_cols is not None
-                er, ec = p.edge_rows - R0, p.edge_cols - C0
-                if edge_samples is not None and images.ndim == 2:
-                    value = (edge_samples[p.edge_index] * p.edge_weight).sum(axis=1)
-                else:
-                    cover = p.edge_weight.sum(axis=1)
-                    px = images[p.edge_rows, p.edge_cols]
-                    value = px * (cover[:, None] if images.ndim == 3 else cover)
-                part[er, ec] += value
+                part[p.edge_rows - R0, p.edge_cols - C0] += value
             if sigma >= _MIN_SIGMA_PX:
-                part = cv2.GaussianBlur(part, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+                part = cv2.GaussianBlur(
+                    part, (0, 0), sigma, dst=part, borderType=cv2.BORDER_REFLECT
+                )
                 if part.ndim != images.ndim:  # cv2 drops a single channel
-                    part = part[..., None]
-            out[R0:R1, C0:C1] += part
+                    part = part.reshape(shape)
+            if out is None and whole:
+                out = part  # the first buffer is the whole field: no zeros, no sum
+            else:
+                if out is None:
+                    out = np.zeros(images.shape, np.float32)
+                out[R0:R1, C0:C1] += part
+    if out is None:
+        out = np.zeros(images.shape, np.float32)
     return out

@@ -34,10 +34,12 @@ import numpy as np
 from flexinspect.lightstate import BACKLIGHT, PROJECTOR, LightState, basis_sources
 from flexinspect.sim.defocus import (
     HeightLayer,
+    LayerLight,
     blur_sigma_px,
     defocus,
     focal_height,
     height_layers,
+    layer_light,
 )
 from flexinspect.sim.geometry import PartGeometry, SceneRasters, build_part, rasterize
 from flexinspect.sim.optics import ring_sources, shade
@@ -81,6 +83,7 @@ class SceneRenderer:
         self.layers = self._height_layers()
         self._radiance: dict[str, np.ndarray] = {}
         self._edge_radiance: dict[str, np.ndarray | None] = {}
+        self._light: dict[str, LayerLight] = {}
         self._cache: OrderedDict[tuple[str, float], np.ndarray] = OrderedDict()
         self._cache_bytes = 0
         self.cache_limit = int(cache_bytes)
@@ -319,6 +322,14 @@ class SceneRenderer:
         f = focal_height(cam, z_mm)
         return [blur_sigma_px(cam, f, layer.height_mm) for layer in self.layers]
 
+    def _light_of(self, source: str) -> LayerLight:
+        """What ``source`` puts into each piece of the layers (the same at every z)."""
+        light = self._light.get(source)
+        if light is None:
+            light = layer_light(self.radiance(source), self.layers, self.edge_radiance(source))
+            self._light[source] = light
+        return light
+
     def basis(self, source: str, z_mm: float) -> np.ndarray:
         """The defocused radiance image of ``source`` at 100 % with the stage at ``z_mm``."""
         key = (source, round(float(z_mm), 6))
@@ -327,7 +338,11 @@ class SceneRenderer:
             self._cache.move_to_end(key)
             return img
         img = self._defocus(
-            self.radiance(source), self.layers, self.sigmas(z_mm), self.edge_radiance(source)
+            self.radiance(source),
+            self.layers,
+            self.sigmas(z_mm),
+            self.edge_radiance(source),
+            light=self._light_of(source),
         )
         img.setflags(write=False)
         self._cache[key] = img
