@@ -85,17 +85,19 @@ def _union(boxes: list[Box]) -> Box:
 
 
 def _owner_boxes(owner: np.ndarray) -> dict[int, Box]:
-    """Bounding box of the pixels of each owner value (0, the stage, included)."""
-    from skimage.measure import regionprops
-
+    """Bounding box of the pixels of each owner value (non-negative; 0, the stage, too)."""
+    rows, cols = owner.shape
+    n = int(owner.max()) + 1
+    in_row = np.zeros((n, rows), bool)
+    in_col = np.zeros((n, cols), bool)
+    r = np.broadcast_to(np.arange(rows)[:, None], owner.shape)
+    c = np.broadcast_to(np.arange(cols)[None, :], owner.shape)
+    in_row[owner, r] = True
+    in_col[owner, c] = True
     boxes: dict[int, Box] = {}
-    rows = np.flatnonzero((owner == 0).any(axis=1))
-    if len(rows):
-        cols = np.flatnonzero((owner == 0).any(axis=0))
-        boxes[0] = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
-    for region in regionprops(owner):
-        r0, c0, r1, c1 = region.bbox
-        boxes[int(region.label)] = (int(r0), int(r1), int(c0), int(c1))
+    for v in np.flatnonzero(in_row.any(axis=1)):
+        rs, cs = np.flatnonzero(in_row[v]), np.flatnonzero(in_col[v])
+        boxes[int(v)] = (int(rs[0]), int(rs[-1]) + 1, int(cs[0]), int(cs[-1]) + 1)
     return boxes
 
 
@@ -113,14 +115,16 @@ def height_layers(
     belongs to the layer of its own height (see :class:`LayerPiece`), so the light of
     an edge pixel is blurred by the defocus of the surface it comes from.
 
-    ``owner``, optional, is an integer map of the same shape as ``height`` (the
-    renderer's part labels, 0 = the stage): each layer is split into one piece per owner
-    value, and an edge pixel's sub-samples go to the piece of ``owner`` at that pixel.
-    Without it every layer is one piece.
+    ``owner``, optional, is a map of non-negative integers of the same shape as
+    ``height`` (the renderer's part labels, 0 = the stage): each layer is split into one
+    piece per owner value, and an edge pixel's sub-samples go to the piece of ``owner``
+    at that pixel. Without it every layer is one piece.
     """
     bins = np.rint(height / step_mm).astype(np.int32)
     if owner is None:
         owner = np.zeros(bins.shape, np.int32)
+    elif owner.shape != bins.shape or owner.min() < 0:
+        raise ValueError("owner must be a map of non-negative integers, one per pixel")
     rr = cc = sub_h = sub_bins = None
     is_edge = None
     k2 = 1
