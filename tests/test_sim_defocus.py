@@ -263,3 +263,10 @@ def test_renderer_layers_are_split_per_part(tray: tuple[SceneRenderer, SceneRend
         c1 = min(max(p.box[3] for p in pieces) + m, cols)
         union += (r1 - r0) * (c1 - c0)
     assert rows * cols <= per_part < 0.7 * union
+
+
+def test_owner_map_must_match_and_be_non_negative() -> None:
+    height = np.zeros((10, 12), np.float32)
+    for owner in (np.full((10, 12), -1, np.int32), np.zeros((12, 10), np.int32)):
+        with pytest.raises(ValueError, match="owner must be a map of non-negative integers"):
+            height_layers(height, STEP, owner=owner)
