@@ -150,11 +150,6 @@ def test_implausible_value(tmp_path: Path, edit: tuple[str, str], message: str) 
             "which looks like a fraction; light levels are percent 0-100",
         ),
         (
-            ("lights: {leds: [100, 100, 100]}", "lights: {leds: [true, true]}"),
-            "17:3: autofocus.lights: leds=[1,1]: every lit source is at 1 % or less, "
-            "which looks like a fraction; light levels are percent 0-100",
-        ),
-        (
             ("lights: {leds: [100, 100, 100]}", "lights: {leds: [100], diffusers: [1]}"),
             "17:3: autofocus.lights: diffusers[0]: 1 % looks like a fraction (or true); "
             "diffuser levels are percent 0-100 (100: fully diffused)",
@@ -174,6 +169,14 @@ def test_light_levels_written_as_fractions(
 ) -> None:
     p = soic(tmp_path, edit)
     assert errors_of(p) == [f"{p}:{message}"]
+
+
+def test_light_levels_written_as_booleans_are_refused_where_written(tmp_path: Path) -> None:
+    p = soic(tmp_path, ("lights: {leds: [100, 100, 100]}", "lights: {leds: [true, true]}"))
+    assert errors_of(p) == [
+        f"{p}:17:19: autofocus.lights.leds[0]: expected a number (got true, a YAML boolean)",
+        f"{p}:17:25: autofocus.lights.leds[1]: expected a number (got true, a YAML boolean)",
+    ]
 
 
 def test_low_but_not_fractional_light_levels_pass(tmp_path: Path) -> None:
