@@ -452,6 +452,18 @@ class Illumination(_Model):
         description="Measure the leads under the candidates in order of quality and keep "
         "the best one on which every lead is found.",
     )
+    search: Literal["superposition", "exhaustive"] = Field(
+        "superposition",
+        description="superposition: grab one frame per source at the focused z, "
+        "synthesise and rate every candidate, confirm the chosen one with one real grab; "
+        "exhaustive: grab every candidate.",
+    )
+    levels: Literal["candidates", "continuous"] = Field(
+        "candidates",
+        description="candidates: the levels the candidates name; continuous: optimise "
+        "each layer's intensity and diffuser level (0-100 %) on the synthesised images "
+        "from the best candidate, confirmed by a real grab (needs search: superposition).",
+    )
 
     @model_validator(mode="after")
     def _non_empty(self) -> Illumination:
@@ -467,6 +479,10 @@ class Illumination(_Model):
                         "pattern is for focusing and would be measured as leads: expected "
                         "the projector off (0) in every candidate"
                     )
+        if self.levels == "continuous" and self.search != "superposition":
+            raise ValueError(
+                "levels: continuous optimises on synthesised images: expected search: superposition"
+            )
         return self
 
     def states(self, n_layers: int = 3) -> list[LightState]:

@@ -135,11 +135,78 @@ class CandidateReport(_Model):
         )
 
 
+class ContinuousReport(_Model):
+    """``levels: continuous``: the optimised state against the best on/off state."""
+
+    lights: dict[str, Any] = Field(description="The optimised light state.")
+    predicted_quality: float
+    measured_quality: float = Field(description="Q of the real grab of the optimised state.")
+    gain_predicted: float = Field(description="Over the best on/off state, synthesised.")
+    gain_measured: float = Field(description="Over the best on/off state, real grabs.")
+    evaluations: int
+    kept: bool = Field(description="The optimised state replaced the on/off one.")
+
+
 class IlluminationReport(_Model):
     chosen: dict[str, Any]
     quality: float
     region: Literal["window", "leads"]
     candidates: list[CandidateReport]
+    search: Literal["exhaustive", "superposition"] | None = Field(
+        None,
+        description="exhaustive: every candidate grabbed, its terms measured; "
+        "superposition: every candidate synthesised from single-source frames, its terms "
+        "predicted.",
+    )
+    grabs: int | None = Field(None, description="Frames the illumination step grabbed.")
+    predicted_quality: float | None = Field(
+        None, description="Q of the chosen state's synthesis (superposition)."
+    )
+    measured_quality: float | None = Field(None, description="Q of the chosen state's real grab.")
+    basis_levels: dict[str, float] | None = Field(
+        None, description="Level (%) each single-source frame was grabbed at (superposition)."
+    )
+    continuous: ContinuousReport | None = None
+
+    @classmethod
+    def of(cls, outcome: Any, region: Literal["window", "leads"]) -> IlluminationReport:
+        """The report of an :class:`flexinspect.illumination_search.IlluminationOutcome`."""
+        cands = [
+            CandidateReport(
+                lights=c.state.to_dict(),
+                quality=c.quality.q,
+                leads_found=c.leads_found,
+                h_w=c.quality.h_w,
+                h_b=c.quality.h_b,
+                sigma_w=c.quality.sigma_w,
+                sigma_b=c.quality.sigma_b,
+                threshold=c.quality.threshold,
+            )
+            for c in outcome.candidates
+        ]
+        cont = outcome.continuous
+        return cls(
+            chosen=outcome.chosen.to_dict(),
+            quality=outcome.quality.q,
+            region=region,
+            candidates=cands,
+            search=outcome.search,
+            grabs=outcome.grabs,
+            predicted_quality=outcome.predicted_quality,
+            measured_quality=outcome.measured_quality,
+            basis_levels=outcome.basis_levels or None,
+            continuous=None
+            if cont is None
+            else ContinuousReport(
+                lights=cont.state.to_dict(),
+                predicted_quality=cont.predicted_quality,
+                measured_quality=cont.measured_quality,
+                gain_predicted=cont.gain_predicted,
+                gain_measured=cont.gain_measured,
+                evaluations=cont.evaluations,
+                kept=cont.kept,
+            ),
+        )
 
 
 class LeadReport(_Model):

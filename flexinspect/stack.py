@@ -43,7 +43,6 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, model_validator
@@ -59,6 +58,7 @@ from flexinspect.images import (
     to_gray,
     write_image,
 )
+from flexinspect.lighting import quantise, superpose
 from flexinspect.lightstate import LightState
 from flexinspect.yamlio import YamlDocument, load_yaml, validate
 
@@ -542,18 +542,11 @@ class Stack:
         return "half the z spacing"
 
     def superpose(self, plan: list[tuple[int, float]]) -> np.ndarray:
-        """``black + sum gain_i * (B_i - black)``, clipped to [0, saturation]."""
-        black = float(self.black_level)
-        first = self.image(plan[0][0])
-        acc = np.zeros(first.shape, np.float32)
-        for index, gain in plan:
-            frame = self.image(index)
-            # acc += gain * frame (one pass per source, no temporaries)
-            cv2.scaleAdd(frame.astype(np.float32, copy=False), gain, acc, dst=acc)
-        total_gain = sum(gain for _, gain in plan)
-        acc += black * (1.0 - total_gain)
-        np.clip(acc, 0.0, float(self.saturation), out=acc)
-        return np.rint(acc).astype(first.dtype)
+        """``black + sum gain_i * (B_i - black)``, clipped to [0, saturation] and rounded
+        to the frames' type (the rule of :func:`flexinspect.lighting.superpose`)."""
+        frames = [(self.image(index), gain) for index, gain in plan]
+        acc = superpose(frames, float(self.black_level), float(self.saturation))
+        return quantise(acc, frames[0][0].dtype)
 
     def _miss_message(self, state: LightState, z_mm: float) -> str:
         strict = "--strict: " if self.strict else ""

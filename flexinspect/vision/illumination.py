@@ -13,6 +13,7 @@ it, and ``w = 100``. Q is high when the two classes are far apart and each is un
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -82,10 +83,21 @@ def binarization_quality(
     if img.ndim != 2:
         raise ValueError(f"image: expected a 2-D grayscale array, got shape {img.shape}")
     full_scale = full_scale_of(img, full_scale)
-    values = img[mask] if mask is not None else img.ravel()
     if mask is not None and mask.shape != img.shape:
         raise ValueError(f"mask: shape {mask.shape} differs from image shape {img.shape}")
-    values = values.astype(np.float64) * (255.0 / full_scale)
+    values = img[mask] if mask is not None else img.ravel()
+    return quality_of_values(values, w=w, full_scale=full_scale)
+
+
+def quality_of_values(
+    values: np.ndarray, *, w: float = DEFAULT_W, full_scale: float = 255.0
+) -> BinarizationQuality:
+    """Q of eq. 17 of a set of pixel values (any shape, all count), on ``full_scale``.
+
+    What :func:`binarization_quality` computes once the pixels are picked; for callers
+    that keep the rated pixels only (a continuous search rates hundreds of states).
+    """
+    values = np.asarray(values).ravel().astype(np.float64) * (255.0 / full_scale)
     if values.size == 0:
         raise ValueError("mask: selects no pixel")
     lo, hi = float(values.min()), float(values.max())
@@ -109,3 +121,21 @@ def binarization_quality(
         n_w=int(white.size),
         n_b=int(black.size),
     )
+
+
+def rate_images(
+    images: Iterable[np.ndarray],
+    mask: np.ndarray | None = None,
+    *,
+    w: float = DEFAULT_W,
+    full_scale: float | None = None,
+) -> list[BinarizationQuality]:
+    """Eq. 17 of each image (the candidates of the illumination step, grabbed or
+    synthesised), on ``mask`` when given, in the order given."""
+    return [binarization_quality(img, mask, w=w, full_scale=full_scale) for img in images]
+
+
+def best_first(qualities: Sequence[BinarizationQuality]) -> list[int]:
+    """The indices of ``qualities`` from the highest Q down (ties keep their order):
+    the order in which the candidates are verified."""
+    return sorted(range(len(qualities)), key=lambda i: -qualities[i].q)

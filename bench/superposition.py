@@ -1,0 +1,266 @@
+"""Light by superposition against the exhaustive search, on the fixture scenes.
+
+For every part of the fixture scenes (``fixtures/scenes/*.yaml`` with parts; the
+simulated station, noise on), the stage is moved to the part's focus z from the scene's
+truth, the window and the leads' mask come from the backlight segmentation as in the
+procedure, and the illumination step (:func:`flexinspect.illumination_search.
+search_illumination`, the shipped recipes, verification by lead measurement) runs:
+
+* ``exhaustive``: every on/off candidate grabbed (the measured Q of each state);
+* ``superposition``: one frame per source, candidates synthesised, one confirming grab;
+* ``superposition`` with ``levels: continuous``.
+
+Prints per chip the chosen states, and then: the share of chips where superposition
+chose the exhaustive search's state, the Spearman rank correlation of predicted against
+measured Q over all on/off states (pooled over the chips, after removing each chip's
+mean rank, and the median and smallest per chip; ``scipy.stats.spearmanr``), grabs per
+chip of each search, and the continuous gain in Q over the best on/off state (predicted
+and measured). Goals: same choice for >= 95 % of chips, rank correlation >= 0.95.
+
+Usage: ``python bench/superposition.py [--scene SCENE ...]``. Prints, never asserts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from flexinspect.illumination_search import IlluminationOutcome, search_illumination
+from flexinspect.lightstate import LightState
+from flexinspect.procedure import match_recipe
+from flexinspect.recipe import LoadedRecipe, load_recipes
+from flexinspect.sim.scene import load_scene
+from flexinspect.station.base import Station
+from flexinspect.station.simulated import SimulatedStation
+from flexinspect.vision import leads as vl
+from flexinspect.vision.segment import Blob, segment
+
+ROOT = Path(__file__).resolve().parent.parent
+RECIPES = sorted((ROOT / "recipes").glob("*.yaml"))
+
+
+@dataclass
+class ChipSetup:
+    """One part to light: its blob, recipe, focus z, window and leads' mask."""
+
+    blob: Blob
+    recipe: LoadedRecipe
+    z_mm: float
+    window: tuple[int, int, int, int]
+    mask: np.ndarray | None
+    geometry: vl.LeadGeometry
+
+
+def scene_chips(station: Station, recipes: list[LoadedRecipe]) -> list[ChipSetup]:
+    """The parts of a simulated scene as the procedure sees them: segmented under its
+    first recipe's backlight, matched to a recipe, focus z from the scene's truth."""
+    seg = recipes[0].recipe.segmentation
+    ps = station.pixel_size_mm
+    station.lights.apply(seg.lights)
+    frame = station.camera.grab()
+    result = segment(
+        frame,
+        seg.threshold,
+        polarity=seg.polarity,
+        min_area_px=max(1, int(min(r.recipe.segmentation.min_area_mm2 for r in recipes) / ps**2)),
+        max_area_px=int(max(r.recipe.segmentation.max_area_mm2 for r in recipes) / ps**2) + 1,
+        margin_px=round(max(r.recipe.segmentation.margin_mm for r in recipes) / ps),
+        full_scale=station.saturation,
+    )
+    truth = station.meta["truth"]
+    assert isinstance(truth, dict)
+    parts = truth["parts"]
+    out = []
+    for blob in result.blobs:
+        match = match_recipe(blob, recipes, ps)
+        if blob.touches_border or match.recipe is None:
+            continue
+        cx, cy = blob.centroid_px
+        part = min(
+            parts, key=lambda p: (p["centroid_px"][0] - cx) ** 2 + (p["centroid_px"][1] - cy) ** 2
+        )
+        geometry = match.recipe.recipe.lead_geometry()
+        out.append(
+            ChipSetup(blob, match.recipe, float(part["focus_z_mm"]), blob.window_px,
+                      leads_mask(frame.shape, blob, geometry, ps, match.recipe), geometry)
+        )  # fmt: skip
+    return out
+
+
+def leads_mask(
+    shape: tuple[int, ...],
+    blob: Blob,
+    geometry: vl.LeadGeometry,
+    ps: float,
+    item: LoadedRecipe,
+) -> np.ndarray | None:
+    """The procedure's mask of where the leads should be, on the window."""
+    if item.recipe.illumination.region != "leads":
+        return None
+    margin = max(2.0, 0.5 * min(geometry.lead_width_mm, geometry.lead_length_mm) / ps)
+    full = vl.lead_mask((int(shape[0]), int(shape[1])), geometry, blob.centroid_px,
+                        blob.angle_deg, ps, margin_px=margin)  # fmt: skip
+    x, y, w, h = blob.window_px
+    mask = full[y : y + h, x : x + w]
+    return mask if mask.any() else None
+
+
+def verifier(station: Station, chip: ChipSetup) -> Callable[[np.ndarray], vl.LeadMeasurement]:
+    """The lead measurement of a window crop, placed in a frame as the procedure does."""
+    shape = station.camera.grab().shape
+
+    def verify(crop: np.ndarray) -> vl.LeadMeasurement:
+        frame = np.zeros(shape, crop.dtype)
+        x, y, w, h = chip.window
+        frame[y : y + h, x : x + w] = crop
+        return vl.measure_leads(frame, chip.geometry, chip.blob.centroid_px, chip.blob.angle_deg,
+                                station.pixel_size_mm, window=chip.window,
+                                full_scale=station.saturation)  # fmt: skip
+
+    return verify
+
+
+def light(
+    station: Station, chip: ChipSetup, search: str, levels: str = "candidates"
+) -> IlluminationOutcome[vl.LeadMeasurement]:
+    cfg = chip.recipe.recipe.illumination.model_copy(update={"search": search, "levels": levels})
+
+    def grab(state: LightState) -> np.ndarray:
+        station.lights.apply(state)
+        return station.camera.grab()
+
+    black = station.meta.get("black_level")
+    return search_illumination(
+        grab,
+        station.lights.n_layers,
+        chip.window,
+        chip.mask,
+        cfg,
+        verifier(station, chip),
+        expected_leads=chip.geometry.n_leads,
+        saturation=station.saturation,
+        black=float(black) if isinstance(black, int | float) else None,
+    )
+
+
+def short(state: LightState) -> str:
+    """Per layer: ``--`` off, ``C`` / ``D`` on clear / diffused at 100 %; dimmed or a
+    partial diffuser as ``LED%:DIFFUSER%``."""
+    cells = []
+    for k in range(1, 4):
+        a, d = state.led(k), state.diffuser(k)
+        if a <= 0:
+            cells.append("--")
+        elif a == 100 and d in (0, 100):
+            cells.append("D" if d else "C")
+        else:
+            cells.append(f"{a:.0f}:{d:.0f}")
+    return "/".join(cells)
+
+
+def with_seed(path: Path, seed: int) -> Station:
+    """The simulated station of a scene file, its sensor noise drawn from ``seed``."""
+    scene, _ = load_scene(path)
+    sensor = scene.sensor.model_copy(update={"seed": scene.sensor.seed + 1000 * seed})
+    return SimulatedStation.from_scene(scene.model_copy(update={"sensor": sensor}))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--scene", action="append", type=Path)
+    parser.add_argument("--seeds", type=int, default=3, help="noise draws per scene")
+    args = parser.parse_args()
+    scenes = args.scene or [
+        p for p in sorted((ROOT / "fixtures/scenes").glob("*.yaml")) if load_scene(p)[0].parts
+    ]
+    recipes = load_recipes(RECIPES)
+    print(
+        f"machine: {os.cpu_count()} cores, {platform.machine()}, Python {platform.python_version()}"
+    )
+    same = 0
+    total = 0
+    rhos: list[float] = []
+    pooled_pred: list[float] = []
+    pooled_meas: list[float] = []
+    labels = ("exhaustive", "exhaustive again", "superposition", "continuous")
+    grabs: dict[str, list[int]] = {k: [] for k in labels}
+    seconds: dict[str, list[float]] = {k: [] for k in labels}
+    again = 0
+    gains_pred: list[float] = []
+    gains_meas: list[float] = []
+    kept = 0
+    print(f"{'scene':<20} {'chip':<10} {'exhaustive':<10} {'superpos.':<10} {'continuous':<22} "
+          f"{'rho':>6} {'Qp':>7} {'Qm':>7}")  # fmt: skip
+    for scene, seed in [(s, k) for s in scenes for k in range(args.seeds)]:
+        station = with_seed(scene, seed)
+        for chip in scene_chips(station, recipes):
+            station.stage.move_z(chip.z_mm)
+            runs = {}
+            for label, search, levels in (
+                ("exhaustive", "exhaustive", "candidates"),
+                ("exhaustive again", "exhaustive", "candidates"),
+                ("superposition", "superposition", "candidates"),
+                ("continuous", "superposition", "continuous"),
+            ):
+                t = time.perf_counter()
+                runs[label] = light(station, chip, search, levels)
+                seconds[label].append(time.perf_counter() - t)
+                grabs[label].append(runs[label].grabs)
+            ex, sp, co = runs["exhaustive"], runs["superposition"], runs["continuous"]
+            total += 1
+            same += ex.chosen == sp.chosen
+            again += ex.chosen == runs["exhaustive again"].chosen
+            measured = {c.state: c.quality.q for c in ex.candidates}
+            pred = [c.quality.q for c in sp.candidates]
+            meas = [measured[c.state] for c in sp.candidates]
+            rho = float(spearmanr(pred, meas).statistic)
+            rhos.append(rho)
+            rp = np.argsort(np.argsort(pred)) - (len(pred) - 1) / 2
+            rm = np.argsort(np.argsort(meas)) - (len(meas) - 1) / 2
+            pooled_pred += list(rp)
+            pooled_meas += list(rm)
+            assert co.continuous is not None
+            c = co.continuous
+            gains_pred.append(c.gain_predicted)
+            gains_meas.append(c.gain_measured)
+            kept += c.kept
+            cont = f"{short(c.state)}{' kept' if c.kept else ''}"
+            where = f"{scene.stem}#{seed}"
+            print(f"{where:<20} {chip.recipe.family:<10} {short(ex.chosen):<10} "
+                  f"{short(sp.chosen):<10} {cont:<22} {rho:6.3f} "
+                  f"{sp.predicted_quality or 0:7.1f} {sp.measured_quality:7.1f}")  # fmt: skip
+    if not total:
+        print("no chips")
+        return
+    pooled = float(spearmanr(pooled_pred, pooled_meas).statistic)
+    print(f"\n{total} chips on {len(scenes)} scenes")
+    print(f"same state as exhaustive: {same}/{total} ({100 * same / total:.1f} %) (goal >= 95 %); "
+          f"exhaustive run twice (another noise draw) agrees with itself on {again}/{total} "
+          f"({100 * again / total:.1f} %)")  # fmt: skip
+    print(f"Spearman rho, predicted vs measured Q over all on/off states: pooled (ranks within "
+          f"each chip) {pooled:.3f}; per chip median {statistics.median(rhos):.3f}, "
+          f"min {min(rhos):.3f} (goal >= 0.95)")  # fmt: skip
+    base = statistics.median(seconds["exhaustive"])
+    for label in labels:
+        ratio = statistics.median(seconds[label]) / base
+        print(
+            f"{label:<16} grabs per chip mean {statistics.mean(grabs[label]):5.2f} "
+            f"max {max(grabs[label]):3d}; time per chip (median) x{ratio:.2f} of exhaustive"
+        )
+    print(f"continuous: gain in Q over the best on/off state, predicted median "
+          f"{statistics.median(gains_pred):+.2f} (max {max(gains_pred):+.2f}), measured median "
+          f"{statistics.median(gains_meas):+.2f} (max {max(gains_meas):+.2f}); kept on "
+          f"{kept}/{total} chips")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,238 @@
+"""Light by superposition: the image under any light state from single-source frames.
+
+Light transport is linear. A frame grabbed with one basis source ``i`` lit at level
+``a_i`` (a fraction of full power, :func:`flexinspect.lightstate.basis_sources` names
+the sources) is ``B_i = black + a_i * S_i + noise``; the image under a light state whose
+weights (:meth:`LightState.source_weights`) are ``w_i`` is then predicted as
+
+    I = black + sum_i (w_i / a_i) * (B_i - black),   clipped to [0, saturation]
+
+A partial diffuser level blends the clear and the diffused frame of its layer linearly
+(it is in the weights). The clip models the camera: a synthesised image saturates where
+a real grab would. This module is the one home of that rule; the stack replay
+(:mod:`flexinspect.stack`) and the illumination search
+(:mod:`flexinspect.illumination_search`) both call :func:`superpose`.
+
+Basis levels. A basis frame is only a faithful measure of its source where it does not
+saturate: a saturated pixel says "at least this bright", so dimming it (a continuous
+level, or a smaller gain) would predict too dark a pixel. :func:`grab_basis` grabs each
+source at 100 % and, while a frame has saturated pixels in the region that is rated,
+grabs it again at a lower level (the level times ``(1 - f) / 2`` for a saturated fraction
+``f``, at least a tenth of it), at most ``max_regrabs`` times per source. On/off states
+are predicted exactly even from a saturated 100 % frame (the other sources only add
+light), so the regrabs matter for dimmed states.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from flexinspect.lightstate import BACKLIGHT, PROJECTOR, LightState, led_source
+
+#: Most extra grabs of one source at a lower level when its frame saturates.
+DEFAULT_MAX_REGRABS = 3
+
+
+@dataclass(frozen=True)
+class BasisFrame:
+    """One source's frame: ``image`` grabbed with only ``source`` lit at ``level``
+    (a fraction of full power, 0 < level <= 1)."""
+
+    source: str
+    image: np.ndarray
+    level: float
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.level <= 1.0:
+            raise ValueError(f"{self.source}: level must be in (0, 1], got {self.level}")
+
+
+@dataclass(frozen=True)
+class Basis:
+    """Single-source frames at one z (same shape), the camera's black level and its
+    saturation (the largest value a frame can hold)."""
+
+    frames: Mapping[str, BasisFrame]
+    black: float
+    saturation: float
+    #: how many grabs made it (basis frames, regrabs at lower levels, the dark frame)
+    grabs: int = 0
+    #: sources whose last frame still saturated in the rated region
+    saturated: tuple[str, ...] = ()
+
+    @property
+    def sources(self) -> list[str]:
+        return list(self.frames)
+
+    @property
+    def dtype(self) -> np.dtype:
+        first = next(iter(self.frames.values()))
+        return np.asarray(first.image).dtype
+
+    def levels(self) -> dict[str, float]:
+        """The level (percent) each source was grabbed at."""
+        return {name: 100.0 * f.level for name, f in self.frames.items()}
+
+    def missing(self, state: LightState) -> list[str]:
+        """The sources ``state`` lights that the basis has no frame of."""
+        return [s for s in state.source_weights() if s not in self.frames]
+
+    def crop(self, window: tuple[int, int, int, int]) -> Basis:
+        """The same basis on ``window`` (x, y, w, h) only."""
+        x, y, w, h = window
+        return self._map(lambda img: img[y : y + h, x : x + w])
+
+    def select(self, mask: np.ndarray) -> Basis:
+        """The same basis on the pixels of ``mask`` only (1-D frames): composing then
+        costs what the rated pixels cost."""
+        return self._map(lambda img: img[mask])
+
+    def _map(self, fn: Callable[[np.ndarray], np.ndarray]) -> Basis:
+        frames = {
+            name: BasisFrame(name, np.ascontiguousarray(fn(np.asarray(f.image))), f.level)
+            for name, f in self.frames.items()
+        }
+        return Basis(frames, self.black, self.saturation, self.grabs, self.saturated)
+
+
+def superpose(
+    frames: Sequence[tuple[np.ndarray, float]], black: float, saturation: float
+) -> np.ndarray:
+    """``black + sum gain_i * (B_i - black)``, clipped to ``[0, saturation]`` (float32).
+
+    ``frames`` are ``(B_i, gain_i)``, the gain being the weight asked over the weight
+    the frame was grabbed at. The result is not rounded: round it to the camera's type
+    where a frame is wanted (:func:`quantise`).
+    """
+    if not frames:
+        raise ValueError("superpose: at least one frame is needed")
+    shape = np.asarray(frames[0][0]).shape
+    acc = np.zeros(shape, np.float32)
+    total = 0.0
+    for image, gain in frames:
+        img = np.asarray(image)
+        if img.shape != shape:
+            raise ValueError(f"superpose: frame shape {img.shape} differs from {shape}")
+        acc += np.float32(gain) * img.astype(np.float32, copy=False)
+        total += gain
+    acc += np.float32(black * (1.0 - total))
+    np.clip(acc, 0.0, float(saturation), out=acc)
+    return acc
+
+
+def compose(basis: Basis, state: LightState) -> np.ndarray:
+    """The image under ``state`` predicted from ``basis`` (float32, clipped to
+    ``[0, saturation]``); an unlit state gives the black level.
+
+    Raises ``ValueError`` naming the sources the basis lacks.
+    """
+    missing = basis.missing(state)
+    if missing:
+        raise ValueError(
+            f"{state.describe()}: the basis has no frame of {', '.join(missing)} "
+            f"(it has {', '.join(basis.sources) or 'none'})"
+        )
+    weights = state.source_weights()
+    if not weights:
+        first = next(iter(basis.frames.values()))
+        return np.full(np.asarray(first.image).shape, basis.black, np.float32)
+    plan = [(basis.frames[s].image, w / basis.frames[s].level) for s, w in weights.items()]
+    return superpose(plan, basis.black, basis.saturation)
+
+
+def quantise(image: np.ndarray, dtype: np.dtype | type) -> np.ndarray:
+    """A synthesised image as the camera would deliver it: rounded to ``dtype``."""
+    return np.rint(image).astype(dtype)
+
+
+def candidate_sources(states: Iterable[LightState]) -> list[str]:
+    """The basis sources the states light, in the order of
+    :func:`~flexinspect.lightstate.basis_sources` (the illumination candidates light
+    only LED layers: the backlight and projector come in only when a state lights
+    them)."""
+    used: set[str] = set()
+    for state in states:
+        used.update(state.source_weights())
+    layers = sorted(
+        {int(s[3:].split(".")[0]) for s in used if s.startswith("led")},
+    )
+    order = [BACKLIGHT] if BACKLIGHT in used else []
+    for k in layers:
+        order += [n for n in (led_source(k, False), led_source(k, True)) if n in used]
+    if PROJECTOR in used:
+        order.append(PROJECTOR)
+    return order
+
+
+def source_state(source: str, level: float = 1.0) -> LightState:
+    """The light state lighting only ``source`` at ``level`` (a fraction)."""
+    pct = 100.0 * level
+    if source == BACKLIGHT:
+        return LightState(backlight=pct)
+    if source == PROJECTOR:
+        return LightState(projector=pct)
+    head, _, kind = source.partition(".")
+    if not head.startswith("led") or kind not in ("clear", "diffused"):
+        raise ValueError(f"unknown source {source!r}")
+    k = int(head[3:])
+    leds = tuple(pct if i == k else 0.0 for i in range(1, k + 1))
+    diff = tuple(100.0 if (i == k and kind == "diffused") else 0.0 for i in range(1, k + 1))
+    return LightState(leds=leds, diffusers=diff)
+
+
+def basis_states(sources: Iterable[str]) -> list[LightState]:
+    """One light state per source, each at 100 % (the grabs of a basis)."""
+    return [source_state(s) for s in sources]
+
+
+def grab_basis(
+    grab: Callable[[LightState], np.ndarray],
+    sources: Sequence[str],
+    *,
+    saturation: float,
+    black: float | None = None,
+    region: Callable[[np.ndarray], np.ndarray] | None = None,
+    max_regrabs: int = DEFAULT_MAX_REGRABS,
+    min_level: float = 0.01,
+) -> Basis:
+    """Grab one frame per source where the stage is, at a level at which it does not
+    saturate in ``region``, and the dark frame when ``black`` is not known.
+
+    ``grab(state)`` returns a frame under ``state`` (the caller applies the lights).
+    ``region(frame)`` gives the pixels that count for saturation (e.g. the window or the
+    leads' mask; default the whole frame). Each source is grabbed at 100 %; while its
+    frame has pixels at the saturation in the region it is grabbed again at the level
+    times ``max(0.1, (1 - f) / 2)`` (``f`` the saturated fraction), at most
+    ``max_regrabs`` times and never below ``min_level``: at most ``len(sources) * (1 +
+    max_regrabs) + 1`` grabs. The dark frame's mean is the black level.
+    """
+    if not sources:
+        raise ValueError("grab_basis: at least one source is needed")
+    pick = region or (lambda img: img)
+    n = 0
+    frames: dict[str, BasisFrame] = {}
+    still: list[str] = []
+    for source in sources:
+        level = 1.0
+        image = grab(source_state(source, level))
+        n += 1
+        for _ in range(max_regrabs):
+            values = np.asarray(pick(image))
+            frac = float(np.count_nonzero(values >= saturation)) / max(1, values.size)
+            if frac == 0.0 or level <= min_level:
+                break
+            level = max(min_level, round(level * max(0.1, (1.0 - frac) / 2.0), 3))
+            image = grab(source_state(source, level))
+            n += 1
+        values = np.asarray(pick(image))
+        if np.count_nonzero(values >= saturation):
+            still.append(source)
+        frames[source] = BasisFrame(source, image, level)
+    if black is None:
+        dark = grab(LightState())
+        n += 1
+        black = float(np.mean(np.asarray(pick(dark)), dtype=np.float64))
+    return Basis(frames, float(black), float(saturation), n, tuple(still))
