@@ -129,7 +129,7 @@ class IlluminationOutcome(Generic[M]):
     measured_quality: float
     grabs: int
     measurement: M | None = None
-    basis_levels: dict[str, float] = field(default_factory=dict)
+    basis_levels: dict[str, list[float]] = field(default_factory=dict)
     black: float | None = None
     saturated_sources: tuple[str, ...] = ()
     confirmations: int = 0
@@ -418,25 +418,31 @@ def optimise_levels(
         return start, 0
     pixels = basis.select(mask) if mask is not None else basis
     evaluations = 0
+    best: tuple[float, LightState] = (np.inf, start)
 
     def objective(x: np.ndarray) -> float:
-        nonlocal evaluations
+        nonlocal evaluations, best
         evaluations += 1
         state = levels.state(x, start)
         if state.is_off():
             return 0.0
         values = compose(pixels, state)
-        return -quality_of_values(values, w=w, full_scale=basis.saturation).q
+        f = -quality_of_values(values, w=w, full_scale=basis.saturation).q
+        if f < best[0]:
+            best = (f, state)
+        return f
 
     x0 = levels.vector(start)
-    result = minimize(
+    objective(x0)
+    minimize(
         objective,
         x0,
         method="Powell",
         bounds=[(0.0, 100.0)] * levels.size(),
         options={"maxfev": max_evaluations, "xtol": 0.5, "ftol": 1e-4},
     )
-    return levels.state(np.asarray(result.x), start), evaluations
+    # the best state evaluated (Powell's last point need not be it within bounds)
+    return best[1], evaluations
 
 
 def _continuous(

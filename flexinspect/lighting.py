@@ -13,20 +13,22 @@ a real grab would. This module is the one home of that rule; the stack replay
 (:mod:`flexinspect.stack`) and the illumination search
 (:mod:`flexinspect.illumination_search`) both call :func:`superpose`.
 
-Basis levels. A basis frame is only a faithful measure of its source where it does not
+Basis levels. A frame is only a faithful measure of its source where it does not
 saturate: a saturated pixel says "at least this bright", so dimming it (a continuous
-level, or a smaller gain) would predict too dark a pixel. :func:`grab_basis` grabs each
-source at 100 % and, while a frame has saturated pixels in the region that is rated,
-grabs it again at a lower level (the level times ``(1 - f) / 2`` for a saturated fraction
-``f``, at least a tenth of it), at most ``max_regrabs`` times per source. On/off states
-are predicted exactly even from a saturated 100 % frame (the other sources only add
-light), so the regrabs matter for dimmed states.
+level, or a gain below 1) would predict too dark a pixel. :func:`grab_basis` grabs each
+source at 100 % and, while the frame has saturated pixels in the region that is rated,
+grabs it again at a lower level (the level times ``max(0.1, (1 - f) / 2)`` for a
+saturated fraction ``f``), at most ``max_regrabs`` times per source. The frames of a
+source are merged as a high-dynamic-range image at level 100 %: each pixel from the
+brightest frame in which it is not saturated, scaled by its level (``black + (B - black)
+/ a``), so that on/off states keep the noise of one grab where nothing saturates and
+dimmed states are predicted where the 100 % frame saturated.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -60,8 +62,12 @@ class Basis:
     saturation: float
     #: how many grabs made it (basis frames, regrabs at lower levels, the dark frame)
     grabs: int = 0
-    #: sources whose last frame still saturated in the rated region
+    #: sources whose dimmest frame still saturated in the rated region
     saturated: tuple[str, ...] = ()
+    #: the camera's sample type (synthesised frames are rounded to it)
+    sample_type: str | None = None
+    #: the levels (percent) each source was grabbed at, brightest first
+    grabbed_levels: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
 
     @property
     def sources(self) -> list[str]:
@@ -69,12 +75,16 @@ class Basis:
 
     @property
     def dtype(self) -> np.dtype:
+        if self.sample_type is not None:
+            return np.dtype(self.sample_type)
         first = next(iter(self.frames.values()))
         return np.asarray(first.image).dtype
 
-    def levels(self) -> dict[str, float]:
-        """The level (percent) each source was grabbed at."""
-        return {name: 100.0 * f.level for name, f in self.frames.items()}
+    def levels(self) -> dict[str, list[float]]:
+        """The levels (percent) each source was grabbed at, brightest first."""
+        if self.grabbed_levels:
+            return {name: list(v) for name, v in self.grabbed_levels.items()}
+        return {name: [100.0 * f.level] for name, f in self.frames.items()}
 
     def missing(self, state: LightState) -> list[str]:
         """The sources ``state`` lights that the basis has no frame of."""
@@ -95,7 +105,8 @@ class Basis:
             name: BasisFrame(name, np.ascontiguousarray(fn(np.asarray(f.image))), f.level)
             for name, f in self.frames.items()
         }
-        return Basis(frames, self.black, self.saturation, self.grabs, self.saturated)
+        return Basis(frames, self.black, self.saturation, self.grabs, self.saturated,
+                     str(self.dtype), self.grabbed_levels)  # fmt: skip
 
 
 def superpose(
@@ -198,8 +209,8 @@ def grab_basis(
     max_regrabs: int = DEFAULT_MAX_REGRABS,
     min_level: float = 0.01,
 ) -> Basis:
-    """Grab one frame per source where the stage is, at a level at which it does not
-    saturate in ``region``, and the dark frame when ``black`` is not known.
+    """Grab the frames of each source where the stage is, at levels at which it does
+    not saturate in ``region``, and the dark frame when ``black`` is not known.
 
     ``grab(state)`` returns a frame under ``state`` (the caller applies the lights).
     ``region(frame)`` gives the pixels that count for saturation (e.g. the window or the
@@ -207,32 +218,63 @@ def grab_basis(
     frame has pixels at the saturation in the region it is grabbed again at the level
     times ``max(0.1, (1 - f) / 2)`` (``f`` the saturated fraction), at most
     ``max_regrabs`` times and never below ``min_level``: at most ``len(sources) * (1 +
-    max_regrabs) + 1`` grabs. The dark frame's mean is the black level.
+    max_regrabs) + 1`` grabs. The dark frame's mean is the black level. The frames of a
+    source are merged at level 100 % (float32; see the module docstring).
     """
     if not sources:
         raise ValueError("grab_basis: at least one source is needed")
     pick = region or (lambda img: img)
     n = 0
-    frames: dict[str, BasisFrame] = {}
+    grabbed: dict[str, list[tuple[float, np.ndarray]]] = {}
     still: list[str] = []
+    dtype: np.dtype | None = None
     for source in sources:
         level = 1.0
-        image = grab(source_state(source, level))
+        image = np.asarray(grab(source_state(source, level)))
+        dtype = image.dtype
         n += 1
+        frames = [(level, image)]
         for _ in range(max_regrabs):
             values = np.asarray(pick(image))
             frac = float(np.count_nonzero(values >= saturation)) / max(1, values.size)
             if frac == 0.0 or level <= min_level:
                 break
             level = max(min_level, round(level * max(0.1, (1.0 - frac) / 2.0), 3))
-            image = grab(source_state(source, level))
+            image = np.asarray(grab(source_state(source, level)))
             n += 1
-        values = np.asarray(pick(image))
-        if np.count_nonzero(values >= saturation):
+            frames.append((level, image))
+        if np.count_nonzero(np.asarray(pick(image)) >= saturation):
             still.append(source)
-        frames[source] = BasisFrame(source, image, level)
+        grabbed[source] = frames
     if black is None:
         dark = grab(LightState())
         n += 1
         black = float(np.mean(np.asarray(pick(dark)), dtype=np.float64))
-    return Basis(frames, float(black), float(saturation), n, tuple(still))
+    merged = {
+        name: BasisFrame(name, merge_levels(frames, black, saturation), 1.0)
+        for name, frames in grabbed.items()
+    }
+    levels = {
+        name: tuple(round(100.0 * lv, 1) for lv, _ in frames) for name, frames in grabbed.items()
+    }
+    return Basis(merged, float(black), float(saturation), n, tuple(still),
+                 str(dtype), levels)  # fmt: skip
+
+
+def merge_levels(
+    frames: Sequence[tuple[float, np.ndarray]], black: float, saturation: float
+) -> np.ndarray:
+    """One source's frames ``(level, B)`` (brightest first) as one frame at level 1
+    (float32): each pixel from the brightest frame in which it is below the saturation,
+    as ``black + (B - black) / level``; a pixel saturated in every frame keeps the
+    dimmest frame's (a lower bound)."""
+    level, image = frames[0]
+    out = black + (image.astype(np.float32) - np.float32(black)) / np.float32(level)
+    saturated = image >= saturation
+    for level, image in frames[1:]:
+        if not saturated.any():
+            break
+        scaled = black + (image.astype(np.float32) - np.float32(black)) / np.float32(level)
+        out[saturated] = scaled[saturated]
+        saturated &= image >= saturation
+    return out

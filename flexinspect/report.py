@@ -163,8 +163,10 @@ class IlluminationReport(_Model):
         None, description="Q of the chosen state's synthesis (superposition)."
     )
     measured_quality: float | None = Field(None, description="Q of the chosen state's real grab.")
-    basis_levels: dict[str, float] | None = Field(
-        None, description="Level (%) each single-source frame was grabbed at (superposition)."
+    basis_levels: dict[str, list[float]] | None = Field(
+        None,
+        description="Levels (%) each source's frames were grabbed at, brightest first "
+        "(superposition; lower levels where a frame saturated).",
     )
     continuous: ContinuousReport | None = None
 

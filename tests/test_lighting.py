@@ -149,9 +149,7 @@ def test_sources_and_their_states() -> None:
     for name in basis_sources(3):
         state = source_state(name)
         assert state.single_source() == (name, 1.0)
-    assert [s.single_source() for s in basis_states(["led2.diffused"])] == [
-        ("led2.diffused", 1.0)
-    ]
+    assert [s.single_source() for s in basis_states(["led2.diffused"])] == [("led2.diffused", 1.0)]
     assert source_state("led1.clear", 0.25).single_source() == ("led1.clear", 0.25)
     with pytest.raises(ValueError, match="unknown source"):
         source_state("led1.sideways")
@@ -188,17 +186,19 @@ def test_basis_levels_avoid_saturation_within_bounded_grabs(
     basis = grab_basis(camera, list(radiance), saturation=255.0, max_regrabs=max_regrabs)
     assert basis.grabs == camera.grabs <= len(radiance) * (1 + max_regrabs) + 1  # + dark frame
     assert basis.black == pytest.approx(5.0)
-    assert basis.levels()["led2.clear"] == 100.0
+    assert basis.levels()["led2.clear"] == [100.0]
+    lowest = basis.levels()["led1.clear"][-1] / 100
+    assert len(basis.levels()["led1.clear"]) <= 1 + max_regrabs
+    dimmest = camera(source_state("led1.clear", lowest))
+    camera.grabs -= 1
     saturated = "led1.clear" in basis.saturated
-    assert saturated == bool((basis.frames["led1.clear"].image >= 255).any())
+    assert saturated == bool((dimmest >= 255).any())
     if not saturated:  # a dimmed state is predicted as the camera sees it
         state = LightState(leds=(100 * dim, 100))
         real = camera(state).astype(np.float64)
-        assert np.abs(compose(basis, state) - real).max() <= 1.5 / basis.frames[
-            "led1.clear"
-        ].level + 1.0
+        assert np.abs(compose(basis, state) - real).max() <= 0.5 / lowest + 1.0
     if max_regrabs >= 3 and peak <= 6.0:
-        assert not saturated  # three halvings at least reach 1/8
+        assert not saturated  # three regrabs at least reach 1/8
 
 
 def test_basis_regrab_only_counts_the_region() -> None:
@@ -207,9 +207,12 @@ def test_basis_regrab_only_counts_the_region() -> None:
     camera = LinearCamera(radiance, black=0.0, saturation=255.0)
     basis = grab_basis(camera, ["led1.clear"], saturation=255.0, black=0.0,
                        region=lambda img: img[1:, 1:])  # fmt: skip
-    assert basis.grabs == 1 and basis.levels() == {"led1.clear": 100.0}
+    assert basis.grabs == 1 and basis.levels() == {"led1.clear": [100.0]}
     whole = grab_basis(camera, ["led1.clear"], saturation=255.0, black=0.0)
-    assert whole.grabs > 1 and whole.levels()["led1.clear"] < 100.0
+    assert whole.grabs > 1 and whole.levels()["led1.clear"][-1] < 100.0
+    # merged: the saturated pixel from the dimmer frame, the others from the 100 % one
+    merged = whole.frames["led1.clear"].image
+    assert merged[0, 0] > 255 and np.all(merged.ravel()[1:] == 100.0)
 
 
 def test_crop_and_select_keep_the_rule() -> None:
