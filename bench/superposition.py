@@ -204,6 +204,9 @@ def main() -> None:
         station = with_seed(scene, seed)
         for chip in scene_chips(station, recipes):
             station.stage.move_z(chip.z_mm)
+            # render every source at this z once, so no search pays the renderer's cache
+            station.lights.apply(LightState(leds=(100.0,) * 3, diffusers=(50.0,) * 3))
+            station.camera.grab()
             runs = {}
             for label, search, levels in (
                 ("exhaustive", "exhaustive", "candidates"),
