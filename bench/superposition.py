@@ -76,8 +76,8 @@ def scene_chips(station: Station, recipes: list[LoadedRecipe]) -> list[ChipSetup
         margin_px=round(max(r.recipe.segmentation.margin_mm for r in recipes) / ps),
         full_scale=station.saturation,
     )
-    truth = station.meta["truth"]
-    assert isinstance(truth, dict)
+    truth = station.truth
+    assert truth is not None
     parts = truth["parts"]
     out = []
     for blob in result.blobs:
@@ -138,7 +138,6 @@ def light(
         station.lights.apply(state)
         return station.camera.grab()
 
-    black = station.meta.get("black_level")
     return search_illumination(
         grab,
         station.lights.n_layers,
@@ -148,7 +147,7 @@ def light(
         verifier(station, chip),
         expected_leads=chip.geometry.n_leads,
         saturation=station.saturation,
-        black=float(black) if isinstance(black, int | float) else None,
+        black=station.black_level,
     )
 
 

@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from typing import Generic, Literal, Protocol, TypeVar
 
 import numpy as np
-from scipy.optimize import minimize
 
 from flexinspect.lighting import (
     DEFAULT_MAX_REGRABS,
@@ -413,6 +412,8 @@ def optimise_levels(
     optimised state (levels rounded to 0.1 %) and the evaluations made; the caller
     compares it with ``start`` on the same footing.
     """
+    from scipy.optimize import minimize  # about 0.3 s to import: only when optimising
+
     levels = _Levels.of(basis, n_layers)
     if levels.size() == 0:
         return start, 0

@@ -47,8 +47,8 @@ def scene_chips(station: Station, recipes: list[LoadedRecipe]) -> list[Chip]:
     result = segment(frame, seg.threshold, polarity=seg.polarity,
                      min_area_px=int(1.0 / ps**2), margin_px=round(0.6 / ps),
                      full_scale=station.saturation)  # fmt: skip
-    truth = station.meta["truth"]
-    assert isinstance(truth, dict)
+    truth = station.truth
+    assert truth is not None
     chips = []
     for blob in result.blobs:
         match = match_recipe(blob, recipes, ps)
