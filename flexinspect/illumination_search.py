@@ -13,9 +13,11 @@ measurement until one shows every lead:
   black level is not known (:func:`flexinspect.lighting.grab_basis`); synthesise every
   candidate (:func:`flexinspect.lighting.compose`, clipped as the camera clips, rounded
   as it rounds), rate and verify it on the synthesised image, then confirm the chosen
-  state with one real grab, measured again. When the real grab shows fewer leads than
-  its synthesis did, the next candidates that synthesised every lead are grabbed, at
-  most ``max_confirm`` real grabs in all.
+  state with one real grab, measured again. Candidates rated above it whose synthesis
+  showed one lead fewer are grabbed first (a lead at the edge of detection is decided on
+  a real frame, as the exhaustive search decides it), and when the chosen state's real
+  grab shows fewer leads than its synthesis the next candidates that synthesised as
+  many are grabbed: at most ``max_confirm`` real grabs in all.
 * ``levels: continuous`` (with ``superposition``): from the chosen state, each layer's
   intensity and diffuser level (0-100 %) are optimised on the synthesised images by
   Powell's method within the bounds (``scipy.optimize.minimize``), rounded to 0.1 %,
@@ -304,15 +306,28 @@ def _superposition(
     if verify is not None:
         chosen, _ = _verify_in_order(candidates, verify, expected_leads)
 
-    # Confirm with real grabs: the chosen one, then (when its real grab shows fewer
-    # leads than its synthesis) the next candidates that synthesised as many leads.
+    # Confirm with real grabs (at most max_confirm): first, when the chosen one
+    # synthesised every lead, the candidates rated above it whose synthesis showed one
+    # lead fewer (but one at least: a lead at the edge of
+    # detection is decided on a real frame, as the exhaustive search decides it), then
+    # the chosen one, then, when its real grab shows fewer leads than its synthesis, the
+    # next candidates that synthesised as many.
+    budget = max(1, max_confirm)
     queue = [chosen]
+    target = candidates[chosen].leads_found or 0
     if verify is not None:
-        target = candidates[chosen].leads_found or 0
-        queue += [i for i in order if i != chosen and (candidates[i].leads_found or 0) >= target]
+        above = order[: order.index(chosen)]
+        near = [
+            i
+            for i in above
+            if target >= expected_leads and 1 <= (candidates[i].leads_found or 0) == target - 1
+        ]
+        below = [i for i in order[order.index(chosen) + 1 :]
+                 if (candidates[i].leads_found or 0) >= target]  # fmt: skip
+        queue = [*near[: budget - 1], chosen, *below]
     best: tuple[int, np.ndarray, BinarizationQuality, M | None] | None = None
     confirmations = 0
-    for i in queue[: max(1, max_confirm)]:
+    for i in queue[:budget]:
         real = grab_crop(candidates[i].state)
         grabs += 1
         confirmations += 1
@@ -321,7 +336,7 @@ def _superposition(
         count = m.count if m is not None else 0
         if best is None or (best[3] is not None and count > best[3].count):
             best = (i, real, q_real, m)
-        if m is None or count >= (candidates[i].leads_found or 0) or count >= expected_leads:
+        if m is None or count >= target or count >= expected_leads:
             break
     assert best is not None
     index, real, q_real, measurement = best

@@ -236,3 +236,48 @@ def test_quality_of_values_is_eq17_of_the_masked_pixels() -> None:
     assert best_first(qs) == [1, 0, 2]
     with pytest.raises(ValueError, match="mask: shape"):
         binarization_quality(img, np.ones((3, 3), bool))
+
+
+@dataclass(frozen=True)
+class Count:
+    count: int
+
+
+def test_a_lead_at_the_edge_of_detection_is_decided_on_a_real_grab() -> None:
+    # The best-rated state (both layers) synthesises one lead short, its real grab shows
+    # both (the fake verification reads a mark that only real grabs of two layers
+    # carry); a lower-rated state (layer 1) synthesises both. The real grab decides.
+    leads = np.zeros((20, 20), bool)
+    leads[:, :10] = True
+    radiance = {"led1.clear": np.where(leads, 100.0, 5.0), "led2.clear": np.where(leads, 60.0, 5.0)}
+    grabbed: list[LightState] = []
+
+    def grab(state: LightState) -> np.ndarray:
+        grabbed.append(state)
+        acc = np.full(leads.shape, 2.0)
+        for name, w in state.source_weights().items():
+            acc = acc + w * radiance[name]
+        img = np.clip(np.rint(acc), 0, 255).astype(np.uint8)
+        if len(state.source_weights()) == 2:
+            img[0, 19] += 1  # a mark on the background that a synthesis lacks
+        return img
+
+    def verify(crop: np.ndarray) -> Count:
+        if crop[0, 19] == 13:
+            return Count(2)
+        return Count(1 if crop[5, 5] > 150 else 2)
+
+    both, one = LightState(leds=(100, 100)), LightState(leds=(100,))
+    cfg = Illumination(candidates=[one, both])
+    out = search_illumination(grab, 2, (0, 0, 20, 20), None, cfg, verify,
+                              expected_leads=2, black=2.0)  # fmt: skip
+    by_state = {c.state: c for c in out.candidates}
+    assert by_state[both].quality.q > by_state[one].quality.q
+    assert (by_state[both].leads_found, by_state[one].leads_found) == (1, 2)
+    assert out.chosen == both and out.measurement == Count(2)
+    assert out.confirmations == 1 and grabbed[-1] == both
+    assert out.grabs == len(grabbed) == 2 + 1
+    ex = search_illumination(grab, 2, (0, 0, 20, 20), None,
+                             cfg.model_copy(update={"search": "exhaustive"}), verify,
+                             expected_leads=2)  # fmt: skip
+    assert ex.chosen == out.chosen
