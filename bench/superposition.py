@@ -14,8 +14,11 @@ Prints per chip the chosen states, and then: the share of chips where superposit
 chose the exhaustive search's state, the Spearman rank correlation of predicted against
 measured Q over all on/off states (pooled over the chips, after removing each chip's
 mean rank, and the median and smallest per chip; ``scipy.stats.spearmanr``), grabs per
-chip of each search, and the continuous gain in Q over the best on/off state (predicted
-and measured). Goals: same choice for >= 95 % of chips, rank correlation >= 0.95.
+chip of each search, CPU time per chip (process time, median, against exhaustive in the
+same run), the station time of the grabs and light changes on the issue's cost model (a
+grab 40 ms, an LED change 5 ms, a diffuser change 50 ms), and the continuous gain in Q
+over the best on/off state (predicted and measured). Goals: same choice for >= 95 % of
+chips, rank correlation >= 0.95.
 
 Usage: ``python bench/superposition.py [--scene SCENE ...]``. Prints, never asserts.
 """
@@ -129,12 +132,36 @@ def verifier(station: Station, chip: ChipSetup) -> Callable[[np.ndarray], vl.Lea
     return verify
 
 
+#: The issue's cost model of a station (seconds): a grab, an LED change, a diffuser change.
+COST_GRAB, COST_LED, COST_DIFFUSER = 0.040, 0.005, 0.050
+
+
+def station_seconds(states: list[LightState]) -> float:
+    """What the grabs of ``states`` cost on the cost model, from all off."""
+    total = 0.0
+    before = LightState()
+    for state in states:
+        n = max(len(state.leds), len(before.leds), 3)
+        leds = [state.led(k) for k in range(1, n + 1)] != [before.led(k) for k in range(1, n + 1)]
+        diff = [state.diffuser(k) if state.led(k) else 0.0 for k in range(1, n + 1)] != [
+            before.diffuser(k) if before.led(k) else 0.0 for k in range(1, n + 1)
+        ]
+        total += COST_GRAB + COST_LED * leds + COST_DIFFUSER * diff
+        before = state
+    return total
+
+
+GRABBED: list[LightState] = []
+
+
 def light(
     station: Station, chip: ChipSetup, search: str, levels: str = "candidates"
 ) -> IlluminationOutcome[vl.LeadMeasurement]:
     cfg = chip.recipe.recipe.illumination.model_copy(update={"search": search, "levels": levels})
+    GRABBED.clear()
 
     def grab(state: LightState) -> np.ndarray:
+        GRABBED.append(state)
         station.lights.apply(state)
         return station.camera.grab()
 
@@ -194,6 +221,9 @@ def main() -> None:
     grabs: dict[str, list[int]] = {k: [] for k in labels}
     seconds: dict[str, list[float]] = {k: [] for k in labels}
     again = 0
+    shown = 0
+    same_shown = 0
+    cost: dict[str, list[float]] = {k: [] for k in labels}
     gains_pred: list[float] = []
     gains_meas: list[float] = []
     kept = 0
@@ -213,14 +243,18 @@ def main() -> None:
                 ("superposition", "superposition", "candidates"),
                 ("continuous", "superposition", "continuous"),
             ):
-                t = time.perf_counter()
+                t = time.process_time()
                 runs[label] = light(station, chip, search, levels)
-                seconds[label].append(time.perf_counter() - t)
+                seconds[label].append(time.process_time() - t)
+                cost[label].append(station_seconds(GRABBED))
                 grabs[label].append(runs[label].grabs)
             ex, sp, co = runs["exhaustive"], runs["superposition"], runs["continuous"]
             total += 1
             same += ex.chosen == sp.chosen
             again += ex.chosen == runs["exhaustive again"].chosen
+            if ex.measurement is not None and ex.measurement.count >= chip.geometry.n_leads:
+                shown += 1
+                same_shown += ex.chosen == sp.chosen
             measured = {c.state: c.quality.q for c in ex.candidates}
             pred = [c.quality.q for c in sp.candidates]
             meas = [measured[c.state] for c in sp.candidates]
@@ -248,15 +282,20 @@ def main() -> None:
     print(f"same state as exhaustive: {same}/{total} ({100 * same / total:.1f} %) (goal >= 95 %); "
           f"exhaustive run twice (another noise draw) agrees with itself on {again}/{total} "
           f"({100 * again / total:.1f} %)")  # fmt: skip
+    print(f"  on the chips whose exhaustive choice shows every lead: {same_shown}/{shown} "
+          f"({100 * same_shown / max(1, shown):.1f} %)")  # fmt: skip
     print(f"Spearman rho, predicted vs measured Q over all on/off states: pooled (ranks within "
           f"each chip) {pooled:.3f}; per chip median {statistics.median(rhos):.3f}, "
           f"min {min(rhos):.3f} (goal >= 0.95)")  # fmt: skip
     base = statistics.median(seconds["exhaustive"])
+    print(f"cost model: a grab {1000 * COST_GRAB:.0f} ms, an LED change {1000 * COST_LED:.0f} ms, "
+          f"a diffuser change {1000 * COST_DIFFUSER:.0f} ms")  # fmt: skip
     for label in labels:
         ratio = statistics.median(seconds[label]) / base
         print(
             f"{label:<16} grabs per chip mean {statistics.mean(grabs[label]):5.2f} "
-            f"max {max(grabs[label]):3d}; time per chip (median) x{ratio:.2f} of exhaustive"
+            f"max {max(grabs[label]):3d}; CPU per chip (median) x{ratio:.2f} of exhaustive; "
+            f"station time on the cost model {1000 * statistics.mean(cost[label]):.0f} ms"
         )
     print(f"continuous: gain in Q over the best on/off state, predicted median "
           f"{statistics.median(gains_pred):+.2f} (max {max(gains_pred):+.2f}), measured median "
