@@ -28,12 +28,12 @@ import numpy as np
 
 from flexinspect import focusing
 from flexinspect.errors import InputError
+from flexinspect.illumination_search import search_illumination
 from flexinspect.judge import focus_finding, judge_leads, split, verdict_of
 from flexinspect.lightstate import LightState
 from flexinspect.recipe import LoadedRecipe, Recipe
 from flexinspect.report import (
     BodyReport,
-    CandidateReport,
     ChipReport,
     Finding,
     FocusReport,
@@ -48,8 +48,6 @@ from flexinspect.station.base import Station
 from flexinspect.station.instrumented import InstrumentedStation
 from flexinspect.vision import autofocus as af
 from flexinspect.vision import leads as vl
-from flexinspect.vision.focus import crop_window
-from flexinspect.vision.illumination import binarization_quality
 from flexinspect.vision.segment import Blob, segment
 
 Progress = Callable[[str], None]
@@ -445,13 +443,15 @@ class Procedure:
     def _illuminate(
         self, recipe: Recipe, blob: Blob, geometry: vl.LeadGeometry
     ) -> tuple[np.ndarray, IlluminationReport, vl.LeadMeasurement | None]:
-        """Grab every candidate at the focused z and rate it by eq. 17.
+        """Choose the light state at the focused z (:mod:`flexinspect.illumination_search`):
+        by superposition of one frame per source (the default) or by grabbing every
+        candidate, each rated by eq. 17 on where the leads should be.
 
-        With ``verify`` (the default) the candidates are then measured in order of
-        quality until one shows every lead the recipe expects; that one is chosen (else
-        the one that showed the most). The paper's criterion alone can prefer a state
-        that binarizes the part well but not its leads (a white chip body as bright as
-        its terminations); the measurement settles it.
+        With ``verify`` (the default) the candidates are measured in order of quality
+        until one shows every lead the recipe expects; that one is chosen (else the one
+        that showed the most). The paper's criterion alone can prefer a state that
+        binarizes the part well but not its leads (a white chip body as bright as its
+        terminations); the measurement settles it.
         """
         cfg = recipe.illumination
         ps = self.station.pixel_size_mm
@@ -465,38 +465,34 @@ class Procedure:
             mask = full[y : y + h, x : x + w]
             if not mask.any():
                 mask = None
-        # Only the window of each candidate is kept (a window is about 1 % of a frame).
-        scored: list[tuple[float, LightState, np.ndarray, CandidateReport]] = []
-        for state in cfg.states(self.station.lights.n_layers):
+
+        def grab(state: LightState) -> np.ndarray:
             self.io.lights.apply(state)
-            crop = np.array(crop_window(self.io.camera.grab(), window))
-            t = time.perf_counter()
-            q = binarization_quality(crop, mask, w=cfg.w, full_scale=self.station.saturation)
-            self.kernel_s["illumination"] = (
-                self.kernel_s.get("illumination", 0.0) + time.perf_counter() - t
-            )
-            report = CandidateReport.of(state.to_dict(), q)
-            scored.append((q.q, state, crop, report))
-        order = sorted(range(len(scored)), key=lambda i: -scored[i][0])
-        chosen = order[0]
-        measurement: vl.LeadMeasurement | None = None
-        if cfg.verify:
-            best_count = -1
-            for i in order:
-                m = self._measure(self._frame(scored[i][2], window), blob, geometry)
-                scored[i][3].leads_found = m.count
-                if m.count > best_count:
-                    chosen, measurement, best_count = i, m, m.count
-                if m.count >= geometry.n_leads:
-                    break
-        q_best, state, crop, _ = scored[chosen]
-        illum = IlluminationReport(
-            chosen=state.to_dict(),
-            quality=q_best,
-            region="leads" if mask is not None else "window",
-            candidates=[c for _, _, _, c in scored],
+            return self.io.camera.grab()
+
+        def verify(crop: np.ndarray) -> vl.LeadMeasurement:
+            return self._measure(self._frame(crop, window), blob, geometry)
+
+        t = time.perf_counter()
+        station0 = self.io.tally().station_s
+        measured0 = self.kernel_s.get("inspect", 0.0)
+        # Only the window of each frame is kept (a window is about 1 % of a frame).
+        outcome = search_illumination(
+            grab,
+            self.station.lights.n_layers,
+            window,
+            mask,
+            cfg,
+            verify,
+            expected_leads=geometry.n_leads,
+            saturation=self.station.saturation,
+            black=self.station.black_level,
         )
-        return self._frame(crop, window), illum, measurement
+        spent = time.perf_counter() - t - (self.io.tally().station_s - station0)
+        spent -= self.kernel_s.get("inspect", 0.0) - measured0  # the lead measurements
+        self.kernel_s["illumination"] = self.kernel_s.get("illumination", 0.0) + spent
+        illum = IlluminationReport.of(outcome, "leads" if mask is not None else "window")
+        return self._frame(outcome.crop, window), illum, outcome.measurement
 
     def _frame(self, crop: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
         """A full frame holding ``crop`` at ``window`` (zero elsewhere): what the lead

@@ -100,7 +100,7 @@ def start_recording(
     writer = StackWriter(
         out,
         pixel_size_mm=station.pixel_size_mm,
-        black_level=station.black_level,
+        black_level=station.black_level or 0.0,
         saturation=station.saturation,
         start_z_mm=station.stage.z_mm,
         travel_mm=station.stage.travel_mm,

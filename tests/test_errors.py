@@ -208,7 +208,7 @@ class SignallingCamera:
 
 def test_sighup_mid_run_is_handled_like_ctrl_c(tmp_path: Path) -> None:
     station = stations.open_simulated(SMALL)
-    station.camera = SignallingCamera(station.camera, at=50, signum=signal.SIGHUP)  # chip 2
+    station.camera = SignallingCamera(station.camera, at=22, signum=signal.SIGHUP)  # chip 2
     before = signal.getsignal(signal.SIGHUP)
     out = tmp_path / "r.json"
     with pytest.raises(Interrupted) as caught:

@@ -108,8 +108,15 @@ def test_candidates_are_reported_with_their_terms(good: Any) -> None:
     for chip in report.chips:
         illum = chip.illumination
         assert illum is not None and len(illum.candidates) == 26
-        best = max(c.quality for c in illum.candidates if c.leads_found == chip.leads.count)
-        assert illum.quality == best
+        assert illum.search == "superposition" and illum.quality == illum.measured_quality
+        # the chosen state is rated at least as high as the best of those that showed the
+        # most leads on their synthesis; one that showed a lead fewer there is settled on a
+        # real grab, which then shows them all
+        most = max(c.leads_found or 0 for c in illum.candidates)
+        best = max(c.quality for c in illum.candidates if c.leads_found == most)
+        chosen = next(c for c in illum.candidates if c.lights == illum.chosen)
+        assert chosen.quality >= best and (chosen.leads_found or 0) >= most - 1
+        assert chip.leads is not None and chip.leads.count >= most
         for c in illum.candidates:
             assert c.quality == pytest.approx(
                 (c.h_w - c.h_b) + 100 / (max(c.sigma_w, 0.2887) * max(c.sigma_b, 0.2887)), rel=1e-6
@@ -201,7 +208,7 @@ def test_a_fault_mid_run_keeps_the_chips_already_inspected(
     tmp_path: Path, exc: BaseException
 ) -> None:
     station = open_simulated(SCENES / "inspect-defects.yaml")
-    station.camera = FailingCamera(station.camera, fail_at=75, exc=exc)  # inside chip 3
+    station.camera = FailingCamera(station.camera, fail_at=33, exc=exc)  # inside chip 3
     out = tmp_path / "r.json"
     with pytest.raises(type(exc)):
         run_job(RECIPES, lambda: station, Source(kind="simulate", path="x"), out)

@@ -210,7 +210,7 @@ class Station:
     """Lights, stage and camera of one station, plus what is known of its optics.
 
     What the pipeline reads of a station is typed: ``saturation`` (the camera's full
-    scale) and ``black_level`` (its offset, DN); ``replay_counts``, on a station whose
+    scale) and ``black_level`` (its offset, DN; None where the camera does not say); ``replay_counts``, on a station whose
     camera answers from a recorded stack, reads how the stack answered the grabs so far
     (:class:`ReplayCounts`); ``round_trips``, on a station that talks to a controller,
     reads the requests sent so far; ``truth`` is the ground truth of a simulated scene
@@ -228,7 +228,7 @@ class Station:
     meta: dict[str, object] = field(default_factory=dict)
     replay_counts: Callable[[], ReplayCounts] | None = None
     round_trips: Callable[[], int] | None = None
-    black_level: float = 0.0
+    black_level: float | None = 0.0
     truth: dict[str, Any] | None = None
 
     def close(self) -> None:

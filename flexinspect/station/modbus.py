@@ -924,7 +924,7 @@ def modbus_station(config: StationConfig, config_dir: str | Path = ".") -> Stati
     mb = config.modbus
     cam = config.camera
     meta: dict[str, object] = {"backend": "modbus", "camera": cam.kind}
-    black_level: float = 0.0
+    black_level: float | None = None  # unknown for an OpenCV camera: a dark frame tells
     truth: dict[str, Any] | None = None
     stack = renderer = None
     travel = mb.travel_mm
