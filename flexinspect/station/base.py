@@ -210,13 +210,13 @@ class Station:
     """Lights, stage and camera of one station, plus what is known of its optics.
 
     What the pipeline reads of a station is typed: ``saturation`` (the camera's full
-    scale) and ``black_level`` (its offset, DN; None where the camera does not say); ``replay_counts``, on a station whose
-    camera answers from a recorded stack, reads how the stack answered the grabs so far
-    (:class:`ReplayCounts`); ``round_trips``, on a station that talks to a controller,
-    reads the requests sent so far; ``truth`` is the ground truth of a simulated scene
-    or a stack that carries one (recordings keep it; the procedure never reads it).
-    ``meta`` holds what a backend tells people (its kind, endpoint, link): diagnostics
-    that no step of the pipeline reads.
+    scale) and ``black_level`` (its offset, DN; None where the camera does not say);
+    ``replay_counts``, on a station whose camera answers from a recorded stack, reads
+    how the stack answered the grabs so far (:class:`ReplayCounts`); ``round_trips``, on
+    a station that talks to a controller, reads the requests sent so far; ``truth`` is
+    the ground truth of a simulated scene or a stack that carries one (recordings keep
+    it; the procedure never reads it). ``meta`` holds what a backend tells people (its
+    kind, endpoint, link): diagnostics that no step of the pipeline reads.
     """
 
     lights: Lights
