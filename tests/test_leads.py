@@ -262,3 +262,59 @@ def test_subpixel_pose_does_not_change_the_measurement(
     assert all(abs(ld.width_mm - 0.41) < 0.01 for ld in m.leads)
     assert angle_diff(m.angle_deg, u_angle_of(rotation)) < 0.05
     assert math.dist(m.center_px, truth["center_px"]) < 0.2
+
+
+# -- local contrast: a termination barely brighter than its body, a side lit less -------
+
+
+def _chip_image(
+    terminal_step: tuple[float, float], *, body: float = 40.0, seed: int = 0
+) -> np.ndarray:
+    """A 1206 chip at 0.03 mm per pixel seen from above, u along the columns: a stage at
+    8, the body at ``body``, the -u and +u terminations ``terminal_step`` above the body
+    (0: no termination, the body goes on), lit 30 % less on the +u side, blurred and
+    with sensor-like noise."""
+    p = 0.03
+    rows, cols = 120, 180
+    cx, cy = 90.3, 60.2
+    x = np.arange(cols) - cx
+    y = np.arange(rows)[:, None] - cy
+    u, v = x[None, :] * p, y * p
+    inside = (np.abs(u) <= 1.6) & (np.abs(v) <= 0.8)
+    img = np.where(inside, body, 8.0)
+    for sign, step in ((-1, terminal_step[0]), (1, terminal_step[1])):
+        term = inside & (sign * u >= 1.1)
+        img = np.where(term, body + step, img)
+    light = 1.0 - 0.3 * (u + 1.6) / 3.2  # one side lit less than the other
+    img = np.where(inside, img * light, img)
+    import cv2
+
+    img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.8)
+    rng = np.random.default_rng(seed)
+    img = img + rng.normal(0.0, np.sqrt(1.0 + 0.05 * img))
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+CHIP_03 = LeadGeometry("two-terminal", 1, None, 1.60, 0.50, 3.20, 1.60)
+
+
+@settings(max_examples=25, deadline=None)
+@given(step=st.floats(4.0, 30.0), seed=st.integers(0, 2**16))
+def test_a_faint_termination_is_found(step: float, seed: int) -> None:
+    """A termination a few grey levels above a white body (a person sees it) is found,
+    on the dim side too, with its length."""
+    img = _chip_image((step, step), seed=seed)
+    m = measure_leads(img, CHIP_03, (90.3, 60.2), 0.0, 0.03, full_scale=255)
+    assert m.missing == [], (step, m.notes)
+    for lead in m.leads:
+        assert lead.length_mm == pytest.approx(0.5, abs=0.1)
+        assert lead.width_mm == pytest.approx(1.6, abs=0.1)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**16), body=st.floats(25.0, 120.0))
+def test_a_missing_termination_stays_missing(seed: int, body: float) -> None:
+    """Where a termination is missing the body goes on to its end: no step, no lead."""
+    img = _chip_image((0.0, 12.0), body=body, seed=seed)
+    m = measure_leads(img, CHIP_03, (90.3, 60.2), 0.0, 0.03, full_scale=255)
+    assert m.missing == [("-u", 1)], [(ld.side, ld.length_mm) for ld in m.leads]

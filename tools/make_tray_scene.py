@@ -211,6 +211,62 @@ def shallow_dof_yaml() -> str:
     return text
 
 
+# A small station similar to the tray's: the field, the rings and the lens scaled by
+# EDGE_SCALE about the optical axis (the LEDs' power by its square, so each irradiance
+# and every angle at a field point is the tray's at the point EDGE_SCALE times closer to
+# the axis), the parts kept at their size. Its corners see the light of the tray's.
+EDGE_FIELD_PX = (480, 400)
+EDGE_SCALE = 0.2
+_EDGE_TRAY_LAYERS = ((20.0, 150.0, 12), (50.0, 60.0, 16), (60.0, 20.0, 24))
+
+
+def edge_yaml(
+    parts: list[tuple[str, str, float]], *, missing: dict[str, int] | None = None, seed: int = 3
+) -> str:
+    """A small scene of the scaled station with parts pushed into its corners.
+
+    ``parts``: (id, family, rotation_deg) for the corners top-left, top-right,
+    bottom-left, bottom-right (in that order, up to four); each lies 0.5 mm from both
+    borders. ``missing``: part id -> the lead (pin) that part lacks.
+    """
+    k = EDGE_SCALE
+    width, height = EDGE_FIELD_PX[0] * PIXEL_SIZE_MM, EDGE_FIELD_PX[1] * PIXEL_SIZE_MM
+    layers = "\n".join(
+        f"    - {{radius_mm: {r * k:g}, height_mm: {h * k:g}, leds: {n}, power: {0.007 * k * k:g}}}"
+        for r, h, n in _EDGE_TRAY_LAYERS
+    )
+    lines = [
+        "format: flexinspect-scene/1",
+        "name: edge",
+        "camera:",
+        f"  image_size: [{EDGE_FIELD_PX[0]}, {EDGE_FIELD_PX[1]}]",
+        f"  pixel_size_mm: {PIXEL_SIZE_MM}",
+        f"  working_distance_mm: {150.0 * k:g}",
+        f"  aperture_mm: {18.0 * k:g}",
+        "  blur_per_mm: 0.12",
+        "  blur_floor_px: 0.6",
+        "sensor: {gain: 1.0, black_level: 2, read_noise: 1.0, shot_noise: 0.05, "
+        f"bit_depth: 8, seed: {seed}}}",
+        "stage: {travel_mm: [-2.0, 4.0], start_z_mm: 0.0}",
+        "illumination:",
+        "  layers:",
+        layers,
+        "parts:",
+    ]
+    corners = ((-1, 1), (1, 1), (-1, -1), (1, -1))
+    for (pid, family, rot), (sx, sy) in zip(parts, corners, strict=False):
+        hx, hy = _half_extents(family, rot)
+        x = sx * (width / 2 - 0.5 - hx)
+        y = sy * (height / 2 - 0.5 - hy)
+        line = Placement(pid, family, x, y, rot).line()
+        if missing and pid in missing:
+            line = line[:-1] + f", defects: [{{kind: missing_lead, lead: {missing[pid]}}}]}}"
+        lines.append(line)
+    text = "\n".join(lines) + "\n"
+    parse_scene(text, "edge.yaml")
+    return text
+
+
 def committed() -> dict[str, str]:
     """The committed scene files: name -> text."""
     return {

@@ -74,6 +74,8 @@ _STEP = 0.25  # sampling step of the edge profiles, px
 _NEAR = 3.0  # plateau / background windows start this far from an edge, px
 _SPAN = 5.0  # ... and are this long, px
 _PAD = 9.0  # profiles reach this far beyond a lead's expected edges, px
+_STEP_SIGMAS = 6.0  # least step of a lead's end against its local background: profile sigmas
+_STEP_FRACTION = 0.04  # ... and fraction of the lead's contrast
 
 
 @dataclass(frozen=True)
@@ -598,6 +600,7 @@ def _bright_run(
     *,
     plateau: str = "edge",
     expect: tuple[float, float] | None = None,
+    min_step: float = 0.0,
 ) -> _Run | None:
     """Sub-pixel edges of the bright run of profile ``q`` (sampled at ``x``, px).
 
@@ -610,6 +613,14 @@ def _bright_run(
     px starting ``_NEAR`` px from the coarse edge, and the crossing of their mean nearest
     to the coarse edge. ``plateau="centre"`` takes the plateau as the median of the run's
     middle half instead (a uniform lead across its width).
+
+    ``min_step`` (grey levels, with ``expect``) adapts the edges to the local contrast:
+    where no crossing of the run's half level lies near an expected edge (the run meets
+    something nearly as bright as itself there: a chip's termination against its white
+    body, a side dimly lit), the edge is the crossing of the level half-way between the
+    plateau and the local background just beyond that expected edge, provided the
+    plateau stands at least ``min_step`` above it; and each refined edge must step by
+    ``min_step`` between its plateau and its background.
     """
     if len(q) < 8:
         return None
@@ -624,6 +635,12 @@ def _bright_run(
         t0 = 0.5 * (hi0 + float(q.min()))
         rising, falling = _crossings(x, q, t0)
         left0, right0 = _nearest(rising, e0), _nearest(falling, e1)
+        if min_step > 0:
+            reach = max(_NEAR + 2.0, 0.2 * (e1 - e0))  # the length's tolerance, about
+            if left0 is None or abs(left0 - e0) > reach:
+                left0 = _local_edge(x, q, hi0, e0, -1.0, min_step, reach)
+            if right0 is None or abs(right0 - e1) > reach:
+                right0 = _local_edge(x, q, hi0, e1, 1.0, min_step, reach)
     if left0 is None or right0 is None or right0 - left0 < 1.0:
         return None
     out: list[float] = []
@@ -639,7 +656,7 @@ def _bright_run(
             hi_r = _median_between(x, q, right0 - _NEAR - _SPAN, right0 - _NEAR)
         if lo_l is None or lo_r is None or hi_l is None or hi_r is None:
             return None
-        if hi_l <= lo_l or hi_r <= lo_r:
+        if hi_l - lo_l <= min_step or hi_r - lo_r <= min_step:
             return None
         rising, _ = _crossings(x, q, 0.5 * (hi_l + lo_l))
         _, falling = _crossings(x, q, 0.5 * (hi_r + lo_r))
@@ -649,6 +666,47 @@ def _bright_run(
         left0, right0 = left, right
         out = [left, right, hi_l, hi_r, lo_l, lo_r]
     return _Run(*out)
+
+
+def _local_edge(
+    x: np.ndarray,
+    q: np.ndarray,
+    plateau: float,
+    expected: float,
+    outward: float,
+    min_step: float,
+    reach: float,
+) -> float | None:
+    """The edge of a bright run near ``expected`` against its local background.
+
+    The background is the line fitted to ``q`` from ``_NEAR`` to ``_NEAR + 3 * _SPAN``
+    px beyond ``expected`` (``outward`` -1: the run's left edge, +1: its right edge), so
+    a smooth fall of the light across a part is not taken for a step; the plateau the
+    median from ``_NEAR`` to ``_NEAR + _SPAN`` px inside (``plateau``, the run's level,
+    where that window holds too few samples). The edge is the crossing nearest
+    ``expected`` (within ``reach`` px) of the level half-way between them at the edge;
+    None where the plateau stands less than ``min_step`` above the background's line
+    extended under it.
+    """
+    a, b = expected + outward * _NEAR, expected + outward * (_NEAR + 3 * _SPAN)
+    lo, hi = min(a, b), max(a, b)
+    i0 = int(np.searchsorted(x, lo, side="left"))
+    i1 = int(np.searchsorted(x, hi, side="right"))
+    if i1 - i0 < 8:
+        return None
+    slope, icpt = np.polyfit(x[i0:i1], q[i0:i1], 1)
+    c0, c1 = expected - outward * _NEAR, expected - outward * (_NEAR + _SPAN)
+    inside = _median_between(x, q, c0, c1)
+    level_in = inside if inside is not None else plateau
+    under = float(slope * 0.5 * (c0 + c1) + icpt)
+    if level_in - under < min_step:
+        return None
+    level = 0.5 * (level_in + float(slope * expected + icpt))
+    rising, falling = _crossings(x, q, level)
+    edge = _nearest(rising if outward < 0 else falling, expected)
+    if edge is None or abs(edge - expected) > reach:
+        return None
+    return edge
 
 
 def _percentile_between(
@@ -732,8 +790,15 @@ def _measure_lead(
     w_c: float,
     s_range: tuple[float, float],
     n_slices: int = 6,
+    noise: float = 0.0,
 ) -> _LeadFit | None:
-    """Sub-pixel centre line, width, inner end and tip of one lead (side coords, px)."""
+    """Sub-pixel centre line, width, inner end and tip of one lead (side coords, px).
+
+    ``noise`` (the image's noise sigma, grey levels) sets the least step an end of the
+    lead must make against what lies beyond it where that is nearly as bright as the
+    lead (:func:`_bright_run`'s ``min_step``): ``_STEP_SIGMAS`` sigmas of the profile
+    (the mean of the strip across the lead), and at least ``_STEP_FRACTION`` of the
+    lead's contrast against the darkest of the profile."""
     s_in, s_out = s_range
     length = s_out - s_in
     fit = _LeadFit(a_c, 0.0, s_in, s_out, w_c, 0.0)
@@ -750,7 +815,14 @@ def _measure_lead(
             s_in - 0.5 * length - _PAD,
             s_out + 0.5 * length + _PAD,
         )
-        run = _bright_run(s, q, expect=(fit.inner, fit.tip))
+        hi = _percentile_between(s, q, fit.inner, fit.tip, 90)
+        if hi is None:
+            return None
+        min_step = max(
+            _STEP_SIGMAS * noise / math.sqrt(max(2.0 * half, 1.0)),
+            _STEP_FRACTION * (hi - float(q.min())),
+        )
+        run = _bright_run(s, q, expect=(fit.inner, fit.tip), min_step=min_step)
         if run is None:
             return None
         inner, tip = run.left, run.right
@@ -1079,7 +1151,7 @@ def measure_leads(
     for _ in range(max_iterations):
         cands, _notes = _detect(img, pose, geometry, p, contrast_floor)
         for c in cands:
-            c.fit = _measure_lead(img, pose, c.side, c.a_c, c.w_c, c.s_range)
+            c.fit = _measure_lead(img, pose, c.side, c.a_c, c.w_c, c.s_range, noise=sigma)
         new_pose, _ = _fit_pose(pose, cands, geometry, p)
         moved = math.hypot(new_pose.cx - pose.cx, new_pose.cy - pose.cy)
         turned = abs(new_pose.theta - pose.theta) * 100.0  # px at 100 px from the centre
@@ -1089,7 +1161,7 @@ def measure_leads(
     # Report in the final frame: re-measure with the final pose once it has moved.
     cands, _notes = _detect(img, pose, geometry, p, contrast_floor)
     for c in cands:
-        c.fit = _measure_lead(img, pose, c.side, c.a_c, c.w_c, c.s_range)
+        c.fit = _measure_lead(img, pose, c.side, c.a_c, c.w_c, c.s_range, noise=sigma)
     pose = _normalised(pose, around, cands, geometry)
     return _report(img, pose, cands, geometry, p, x0, y0, contrast_floor, notes)
 
