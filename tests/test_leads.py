@@ -207,6 +207,15 @@ def test_a_lead_of_the_wrong_width() -> None:
     assert all(abs(ld.width_mm - 0.41) < 0.02 for ld in m.leads if ld.index != 2)
 
 
+@pytest.mark.parametrize("width", [0.2, 0.24])
+def test_a_lead_narrower_than_its_recipe_keeps_its_width(width: float) -> None:
+    """A lead under 0.6 of its nominal width is looked for again near its nominal edges
+    (a side lit less); a lead truly that narrow keeps its own edges."""
+    m, _ = measure("soic-8", 2.0, defects=f"[{{kind: lead_width, lead: 6, width_mm: {width}}}]")
+    narrow = next(ld for ld in m.leads if ld.index == 6)
+    assert abs(narrow.width_mm - width) < 0.02
+
+
 def test_an_extra_lead_is_reported_not_matched() -> None:
     # Lead 2 bent by most of a pitch towards lead 3, which is missing: lead 2 is then
     # nearer pin 3's place than its own, and pin 2's place is empty.

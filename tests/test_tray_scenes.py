@@ -136,13 +136,10 @@ def test_a_missing_lead_in_a_corner_still_fails(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="not done: a 1206 turned a quarter turn in the top-right corner, lit far less "
-    "on one side across its width: the cross profiles' half level cuts the termination "
-    "short (0.3 of 1.6 mm), and the verification takes that state as showing every lead",
-)
 def test_a_turned_chip_in_the_top_right_corner_passes(tmp_path: Path) -> None:
+    """Turned a quarter turn in the top-right corner, a 1206 is lit far less on one side
+    across its width: a cross profile's half level would cut its termination to a fifth
+    of its width (and turn the pose by 12 degrees)."""
     text = GEN.edge_yaml([("a", "chip-1206", 0.0), ("b", "chip-1206", 92.0)])
     report = _run(tmp_path, text)
     assert _by_place(report, text)["b"].verdict == "pass"

@@ -761,8 +761,17 @@ def _cross_slices(
     fit: _LeadFit,
     half_width: float,
     n_slices: int,
+    nominal: tuple[float, float] | None = None,
+    min_step: float = 0.0,
 ) -> list[tuple[float, _Run]]:
-    """Cross profiles of slices along the lead (sheared along its centre line)."""
+    """Cross profiles of slices along the lead (sheared along its centre line).
+
+    ``nominal``: the lead's nominal side edges (along the row, px). Where a slice's run
+    comes out under 0.6 of the nominal width (a lead lit less on one side than the other,
+    cut short by the half level of its bright side), its edges are looked for again near
+    the nominal ones against the local background (:func:`_bright_run` with ``expect``
+    and ``min_step``); a lead truly that narrow keeps its edges, the nearest crossings of
+    its half level."""
     margin = max(_NEAR, 0.08 * (fit.tip - fit.inner))
     s0, s1 = fit.inner + margin, fit.tip - margin
     if s1 - s0 < 2:
@@ -777,6 +786,19 @@ def _cross_slices(
         aa = fit.a_at(0.0) + fit.slope * ss + tt  # a(s) + t
         q = _sample(img, pose, side, aa, ss).mean(axis=0)
         run = _bright_run(t, q, plateau="centre")
+        if nominal is not None:
+            n0, n1 = nominal
+            if run is None or run.right - run.left < 0.6 * (n1 - n0):
+                base = fit.a_at(float(s.mean()))
+                wide = max(abs(n0 - base), abs(n1 - base), reach - _NEAR - _SPAN - 2.0)
+                wide += _NEAR + 3 * _SPAN + 2.0
+                tw = np.arange(-wide, wide + _STEP / 2, _STEP)
+                ss, tt = np.meshgrid(s, tw, indexing="ij")
+                qw = _sample(img, pose, side, fit.a_at(0.0) + fit.slope * ss + tt, ss).mean(axis=0)
+                again = _bright_run(
+                    tw, qw, plateau="edge", expect=(n0 - base, n1 - base), min_step=min_step
+                )
+                run = again if again is not None else run
         if run is not None:
             out.append((float(s.mean()), run))
     return out
@@ -791,6 +813,7 @@ def _measure_lead(
     s_range: tuple[float, float],
     n_slices: int = 6,
     noise: float = 0.0,
+    nominal: tuple[float, float] | None = None,
 ) -> _LeadFit | None:
     """Sub-pixel centre line, width, inner end and tip of one lead (side coords, px).
 
@@ -827,7 +850,7 @@ def _measure_lead(
             return None
         inner, tip = run.left, run.right
         fit = _LeadFit(fit.a_at(0.5 * (inner + tip)), fit.slope, inner, tip, fit.width, 0.0)
-        slices = _cross_slices(img, pose, side, fit, 0.5 * fit.width, n_slices)
+        slices = _cross_slices(img, pose, side, fit, 0.5 * fit.width, n_slices, nominal, min_step)
         if not slices:
             return None
         c = np.array([r.contrast for _, r in slices])
@@ -1147,11 +1170,21 @@ def measure_leads(
     # 1. Orientation: of the two candidate frames a quarter turn apart, the one whose
     # nominal lead places are brightest against their surroundings.
     pose = _best_frame(img, geometry, cx, cy, theta0, p, notes)
+    w_nom = geometry.lead_width_mm / p
     cands: list[_Candidate] = []
     for _ in range(max_iterations):
         cands, _notes = _detect(img, pose, geometry, p, contrast_floor)
         for c in cands:
-            c.fit = _measure_lead(img, pose, c.side, c.a_c, c.w_c, c.s_range, noise=sigma)
+            c.fit = _measure_lead(
+                img,
+                pose,
+                c.side,
+                c.a_c,
+                c.w_c,
+                c.s_range,
+                noise=sigma,
+                nominal=_nominal_edges(c, w_nom),
+            )
         new_pose, _ = _fit_pose(pose, cands, geometry, p)
         moved = math.hypot(new_pose.cx - pose.cx, new_pose.cy - pose.cy)
         turned = abs(new_pose.theta - pose.theta) * 100.0  # px at 100 px from the centre
@@ -1161,9 +1194,25 @@ def measure_leads(
     # Report in the final frame: re-measure with the final pose once it has moved.
     cands, _notes = _detect(img, pose, geometry, p, contrast_floor)
     for c in cands:
-        c.fit = _measure_lead(img, pose, c.side, c.a_c, c.w_c, c.s_range, noise=sigma)
+        c.fit = _measure_lead(
+            img,
+            pose,
+            c.side,
+            c.a_c,
+            c.w_c,
+            c.s_range,
+            noise=sigma,
+            nominal=_nominal_edges(c, w_nom),
+        )
     pose = _normalised(pose, around, cands, geometry)
     return _report(img, pose, cands, geometry, p, x0, y0, contrast_floor, notes)
+
+
+def _nominal_edges(c: _Candidate, w_nom: float) -> tuple[float, float] | None:
+    """A candidate's nominal side edges along the row (px), when it has a nominal place."""
+    if c.index is None:
+        return None
+    return (c.nominal_a - 0.5 * w_nom, c.nominal_a + 0.5 * w_nom)
 
 
 def _normalised(
