@@ -46,9 +46,13 @@ def text(cfg: tuple[tuple[str, str], ...]) -> str:
 
 
 def with_criterion(items: list[LoadedRecipe], region: str, verify: bool) -> list[LoadedRecipe]:
+    """The recipes with the criterion of a Table 1 column; every candidate is grabbed
+    (``search: exhaustive``), as the paper rates them."""
     out = []
     for item in items:
-        illum = item.recipe.illumination.model_copy(update={"region": region, "verify": verify})
+        illum = item.recipe.illumination.model_copy(
+            update={"region": region, "verify": verify, "search": "exhaustive"}
+        )
         recipe = item.recipe.model_copy(update={"illumination": illum})
         out.append(LoadedRecipe(recipe, item.doc, item.sha256))
     return out
