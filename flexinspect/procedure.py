@@ -44,7 +44,7 @@ from flexinspect.report import (
     SegmentationReport,
     Summary,
 )
-from flexinspect.station.base import Station
+from flexinspect.station.base import Station, fixed_z_mm
 from flexinspect.station.instrumented import InstrumentedStation
 from flexinspect.vision import autofocus as af
 from flexinspect.vision import leads as vl
@@ -412,7 +412,7 @@ class Procedure:
         travel = cfg.travel_mm or stage.travel_mm
         lo, hi = stage.travel_mm
         travel = (max(travel[0], lo), min(travel[1], hi))
-        if hi - lo < 1e-9:
+        if fixed_z_mm(stage) is not None:
             return _fixed_focus(stage.z_mm, cfg.measure), {}
         start = cfg.start_mm if cfg.start_mm is not None else stage.z_mm
         start = min(max(start, travel[0]), travel[1])
@@ -470,8 +470,17 @@ class Procedure:
             self.io.lights.apply(state)
             return self.io.camera.grab()
 
+        # One frame for every candidate the verification measures: the measurement reads
+        # only the window, where each crop is pasted in turn (zero elsewhere).
+        scratch: list[np.ndarray] = []
+
         def verify(crop: np.ndarray) -> vl.LeadMeasurement:
-            return self._measure(self._frame(crop, window), blob, geometry)
+            if not scratch or scratch[0].dtype != crop.dtype:
+                scratch[:] = [self._frame(crop, window)]
+            else:
+                x, y, w, h = window
+                scratch[0][y : y + h, x : x + w] = crop
+            return self._measure(scratch[0], blob, geometry)
 
         t = time.perf_counter()
         station0 = self.io.tally().station_s

@@ -44,6 +44,7 @@ from pydantic import (
 from flexinspect.errors import InputError
 from flexinspect.lightstate import LightState
 from flexinspect.report import CHECKS
+from flexinspect.station.base import is_fixed_travel
 from flexinspect.station.limits import StationLimits
 from flexinspect.vision.autofocus import DEFAULT_SEARCH, SEARCHES
 from flexinspect.vision.focus import DEFAULT_MEASURE, MEASURES
@@ -1056,7 +1057,7 @@ def _station_travel_problems(r: Recipe, station: tuple[float, float]) -> list[tu
     out: list[tuple[Loc, str]] = []
     cfg = r.autofocus
     slo, shi = station
-    if shi - slo < 1e-9:
+    if is_fixed_travel(station):
         # A stage of one z (a stack recorded at one z): focus is not searched, the chips
         # are inspected where the stage is (with a note); no step has to fit.
         return out

@@ -176,11 +176,16 @@ def where_station_is(lights: Any, stage: Any, *, read_back: bool) -> tuple[Light
     return lights.state, stage.z_mm
 
 
+def is_fixed_travel(travel_mm: tuple[float, float]) -> bool:
+    """Whether a travel ``[z, z]`` allows no move (the replay of a stack with frames at
+    one z only): there is no focus to search, and no step has to fit."""
+    lo, hi = travel_mm
+    return hi - lo <= _Z_EPS
+
+
 def fixed_z_mm(stage: Stage) -> float | None:
-    """The z of a stage that cannot move (travel ``[z, z]``: the replay of a stack with
-    frames at one z only), else None: there is no focus to search."""
-    lo, hi = stage.travel_mm
-    return float(lo) if hi - lo <= _Z_EPS else None
+    """The z of a stage that cannot move (:func:`is_fixed_travel`), else None."""
+    return float(stage.travel_mm[0]) if is_fixed_travel(stage.travel_mm) else None
 
 
 @dataclass(frozen=True)
