@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from flexinspect.job import new_report
+from flexinspect.job import inspect_into, new_report
 from flexinspect.procedure import Procedure
 from flexinspect.recipe import LoadedRecipe, load_recipes
 from flexinspect.report import Source
@@ -68,7 +68,7 @@ def main() -> None:
     ):
         station = open_simulated(SCENE)
         report = new_report(recipes, Source(kind="simulate", path=str(SCENE)))
-        Procedure(station, with_criterion(recipes, region, verify)).run(report)
+        inspect_into(report, Procedure(station, with_criterion(recipes, region, verify)))
         for chip in report.chips:
             if chip.family and chip.illumination:
                 results.setdefault(chip.family, {})[label] = layers(chip.illumination.chosen)

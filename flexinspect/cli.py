@@ -415,6 +415,14 @@ def curve(
     "when it gives none) of a recorded frame of its light state or of the single sources "
     "composing it.",
 )
+@click.option(
+    "--plan",
+    type=click.Choice(["tray", "chip"]),
+    default="tray",
+    show_default=True,
+    help="tray: one grab serves every window in focus there (parts grouped by height); "
+    "chip: each chip focused and lit alone, the paper's loop.",
+)
 @click.pass_context
 def run(
     ctx: click.Context,
@@ -426,6 +434,7 @@ def run(
     images: Path | None,
     quiet: bool,
     strict: bool,
+    plan: str,
 ) -> None:
     """Inspect every part with the RECIPE files and write a report.
 
@@ -441,7 +450,14 @@ def run(
         click.echo(f"flexinspect: warning: {line}", err=True)
     progress = None if quiet else (lambda line: click.echo(line, err=True))
     result = run_job(
-        list(recipes), opener, source, out, images=images, progress=progress, warnings=warnings
+        list(recipes),
+        opener,
+        source,
+        out,
+        images=images,
+        progress=progress,
+        warnings=warnings,
+        plan="chip" if plan == "chip" else "tray",
     )
     summary = result.report.summary
     if not quiet:
@@ -539,6 +555,14 @@ def _source(
 )
 @click.option("--overwrite", is_flag=True, help="Replace a stack already at --out.")
 @click.option("--quiet", is_flag=True, help="Print no progress lines on stderr.")
+@click.option(
+    "--plan",
+    type=click.Choice(["tray", "chip"]),
+    default="tray",
+    show_default=True,
+    help="tray: one grab serves every window in focus there (parts grouped by height); "
+    "chip: each chip focused and lit alone, the paper's loop.",
+)
 @click.pass_context
 def record(
     ctx: click.Context,
@@ -550,6 +574,7 @@ def record(
     report_path: Path | None,
     overwrite: bool,
     quiet: bool,
+    plan: str,
 ) -> None:
     """Record every frame of a run into a stack for replay.
 
@@ -571,6 +596,7 @@ def record(
         record=out,
         basis=basis,
         overwrite=overwrite,
+        plan="chip" if plan == "chip" else "tray",
     )
     if not quiet:
         click.echo(f"recorded {out}; report written to {_where(result.path)}", err=True)

@@ -27,7 +27,7 @@ nothing here imports a backend, the simulator or the procedure.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -42,6 +42,7 @@ __all__ = [
     "PROJECTOR_FOCUS",
     "FocusAttempt",
     "FocusOutcome",
+    "focus_group",
     "focus_window",
     "needs_projector",
     "plain_top_window",
@@ -209,6 +210,61 @@ def focus_window(
     second = af.autofocus(stage, camera, search=search, start_mm=start_mm, **params)
     attempts.append(FocusAttempt(projector, second))
     return FocusOutcome(second, tuple(attempts), fallback="projector")
+
+
+def focus_group(
+    stage: af.ZStage,
+    camera: af.Camera,
+    lights_apply: Callable[[LightState], None],
+    *,
+    lights: LightState,
+    windows: Sequence[tuple[int, int, int, int]],
+    hints_mm: Sequence[float | None] | None = None,
+    fallback: Fallback = "projector",
+    projector: LightState = PROJECTOR_FOCUS,
+    start_mm: float | None = None,
+    **params: Any,
+) -> list[FocusOutcome]:
+    """Autofocus several windows with one search whose every grab is measured in every
+    window (:func:`flexinspect.vision.autofocus.autofocus_windows`); the windows that
+    need the projector (:func:`needs_projector`) are searched again together under it.
+
+    ``hints_mm`` are the windows' heights from the backlight sweep (None: unknown);
+    ``params`` the search's keyword arguments (``measure``, ``coarse_step_mm``,
+    ``fine_step_mm``, ``travel_mm``, ``max_acquisitions``, ...). Returns one
+    :class:`FocusOutcome` per window, in order; each attempt's result counts the frames
+    that served the window (all the frames of its group's search).
+    """
+    if fallback not in FALLBACKS:
+        raise ValueError(f"fallback: expected one of {', '.join(FALLBACKS)} (got {fallback!r})")
+    if start_mm is None:
+        start_mm = _stage_z(stage)
+    hints = list(hints_mm) if hints_mm is not None else [None] * len(windows)
+    lights_apply(lights)
+    first = af.autofocus_windows(
+        stage, camera, windows=list(windows), start_mm=start_mm, hints_mm=hints, **params
+    )
+    outcomes = [FocusOutcome(r, (FocusAttempt(lights, r),)) for r in first.results]
+    if fallback == "none":
+        return outcomes
+    min_snr = float(params.get("min_snr", af.DEFAULT_MIN_SNR))
+    redo = [i for i, r in enumerate(first.results) if needs_projector(r, min_snr=min_snr)]
+    if not redo:
+        return outcomes
+    lights_apply(projector)
+    second = af.autofocus_windows(
+        stage,
+        camera,
+        windows=[windows[i] for i in redo],
+        start_mm=start_mm,
+        hints_mm=[hints[i] for i in redo],
+        **params,
+    )
+    for i, r in zip(redo, second.results, strict=True):
+        outcomes[i] = FocusOutcome(
+            r, (FocusAttempt(lights, first.results[i]), FocusAttempt(projector, r)), "projector"
+        )
+    return outcomes
 
 
 def _stage_z(stage: object) -> float | None:

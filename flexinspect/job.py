@@ -36,15 +36,37 @@ from flexinspect.fsio import (
     check_outputs,
 )
 from flexinspect.lightstate import LightState
-from flexinspect.procedure import Procedure, Progress
+from flexinspect.procedure import (
+    ChipArtifacts,
+    ChipDone,
+    ChipResult,
+    Focused,
+    Plan,
+    Procedure,
+    Segmented,
+)
 from flexinspect.recipe import LoadedRecipe, load_recipes
 from flexinspect.record import start_recording
-from flexinspect.report import STDOUT, RecipeRef, Report, Source, Tool, write_report
+from flexinspect.report import (
+    STDOUT,
+    ChipReport,
+    RecipeRef,
+    Report,
+    SegmentationReport,
+    Source,
+    Summary,
+    SweepReport,
+    Tool,
+    write_report,
+)
 from flexinspect.stack import STACK_FILE, StackWriter
 from flexinspect.station.base import Station
 
 if TYPE_CHECKING:
     from flexinspect.overlay import ChipImageWriter
+
+Progress = Callable[[str], None]
+ChipSink = Callable[[ChipArtifacts], None]
 
 #: The signals a job handles like Ctrl-C (``timeout``, systemd and CI send SIGTERM).
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
@@ -166,6 +188,125 @@ def _note(exc: BaseException | None, text: str) -> None:
         exc.add_note(text)
 
 
+def inspect_into(
+    report: Report,
+    procedure: Procedure,
+    *,
+    progress: Progress | None = None,
+    chip_sink: ChipSink | None = None,
+) -> Report:
+    """Run ``procedure`` and fill ``report`` as it goes: the segmentation, then each chip
+    as soon as it is done (a stop right after a chip's progress line keeps the chip),
+    the progress lines and the pictures (``chip_sink``).
+
+    Exceptions propagate; the chips done so far are already in ``report.chips`` (see
+    :func:`keep_unfinished` for the rest).
+    """
+    say = progress or (lambda _line: None)
+    ps = procedure.station.pixel_size_mm
+    durations = report.durations_s
+    report.plan = procedure.plan
+    n = 0
+    try:
+        for event in procedure.run():
+            if isinstance(event, Segmented):
+                n = event.parts
+                report.segmentation = segmentation_report(event, procedure.io.stage.z_mm, ps)
+                if event.message:
+                    report.message = event.message
+                say(_segmented_line(event))
+            elif isinstance(event, Focused):
+                if len(event.chips) > 1:
+                    say(_focused_line(event))
+            elif isinstance(event, ChipDone):
+                chip = ChipReport.of_result(event.result, ps)
+                report.chips.append(chip)
+                report.summary = Summary.of(report.chips)
+                # Announced only once it is in the report.
+                say(progress_line(chip.id, n, chip))
+                if chip_sink is not None:
+                    t_io = time.perf_counter()
+                    chip_sink(_artifacts(chip, event.result))
+                    durations["images"] = durations.get("images", 0.0) + time.perf_counter() - t_io
+    finally:
+        for step, seconds in procedure.durations_s.items():
+            durations[step] = durations.get(step, 0.0) + seconds
+        report.profile_s = procedure.profile()
+        tally = procedure.tally()
+        report.grabs = tally.grabs
+        report.round_trips = tally.round_trips
+        report.chips.sort(key=lambda c: c.id)
+        report.summary = Summary.of(report.chips)
+    return report
+
+
+def keep_unfinished(report: Report, procedure: Procedure) -> None:
+    """Add the chips matched but not finished when the run stopped (their focus, if it
+    was measured), judged ``error``."""
+    ps = procedure.station.pixel_size_mm
+    have = {c.id for c in report.chips}
+    for r in procedure.unfinished():
+        if r.index not in have:
+            report.chips.append(ChipReport.of_result(r, ps))
+    report.chips.sort(key=lambda c: c.id)
+    report.summary = Summary.of(report.chips)
+
+
+def segmentation_report(event: Segmented, z_mm: float, pixel_size_mm: float) -> SegmentationReport:
+    """The report of step 1: the frame of the field picture and the sweep."""
+    report = SegmentationReport.of(
+        event.segmentation, event.lights.to_dict(), event.z_mm, pixel_size_mm
+    )
+    report.blobs = event.parts
+    report.sweep = SweepReport(
+        z_mm=list(event.sweep_z_mm), step_mm=event.sweep_step_mm, stopped=event.sweep_stopped
+    )
+    return report
+
+
+def _artifacts(chip: ChipReport, r: ChipResult) -> ChipArtifacts:
+    return ChipArtifacts(
+        chip=chip,
+        best_image=r.best_image,
+        measurement=r.measurement,
+        focus_curve=list(chip.focus.curve) if chip.focus is not None else [],
+    )
+
+
+def _segmented_line(event: Segmented) -> str:
+    line = f"segmented {event.parts} object(s) (threshold {event.segmentation.threshold:.1f}"
+    if len(event.sweep_z_mm) > 1:
+        lo, hi = min(event.sweep_z_mm), max(event.sweep_z_mm)
+        line += f"; backlight sweep of {len(event.sweep_z_mm)} frames, z {lo:.2f} .. {hi:.2f} mm"
+    return line + ")"
+
+
+def _focused_line(event: Focused) -> str:
+    zs = event.z_mm
+    span = f"z {min(zs):.3f} .. {max(zs):.3f} mm" if zs else "no z"
+    return f"focused {len(event.chips)} windows with one search ({span}, {event.grabs} frames)"
+
+
+def progress_line(k: int, n: int, chip: ChipReport) -> str:
+    """The line a chip is announced with."""
+    head = f"chip {k}/{n} {chip.family or '(no recipe)'}: {chip.verdict}"
+    parts = []
+    if chip.focus is not None:
+        parts.append(f"z {chip.focus.z_mm:.3f} mm")
+    if chip.leads is not None:
+        parts.append(f"{chip.leads.count}/{chip.leads.expected} leads")
+        if chip.leads.pitch_mm.mean is not None:
+            what = "spacing" if "-u" in chip.leads.per_side else "pitch"
+            parts.append(f"{what} {chip.leads.pitch_mm.mean:.3f} mm")
+    parts.append(f"{chip.acquisitions} frames")
+    if chip.round_trips is not None:
+        parts.append(f"{chip.round_trips} Modbus round trips")
+    tail = f" ({', '.join(parts)})" if parts else ""
+    reason = f": {chip.failures[0]}" if chip.failures else ""
+    more = f" (+{len(chip.failures) - 1} more)" if len(chip.failures) > 1 else ""
+    return head + tail + reason + more
+
+
 def run_job(
     recipe_paths: list[str | Path],
     open_station: Callable[[], Station],
@@ -178,13 +319,15 @@ def run_job(
     basis: bool = False,
     overwrite: bool = False,
     warnings: Sequence[str] = (),
+    plan: Plan = "tray",
 ) -> JobResult:
     """Run the procedure and write the report to ``out`` (``-``: standard output).
 
     With ``record``, every frame grabbed is written into a stack there (see
     :mod:`flexinspect.record`); with ``basis`` also one frame per single source at each
     focused z. The stack is closed (written) however the run ends. ``warnings`` go into
-    the report's ``warnings``.
+    the report's ``warnings``; ``plan`` is the procedure's (:data:`flexinspect.procedure.
+    PLANS`).
 
     Raises the error that stopped the run (after the report is written); otherwise
     returns the report and the exit status it calls for.
@@ -220,6 +363,7 @@ def run_job(
         report.source.name = report.source.name or station.name
         error: BaseException | None = None
         writer: StackWriter | None = None
+        procedure: Procedure | None = None
         try:
             on_focused = None
             if record is not None:
@@ -243,16 +387,16 @@ def run_job(
                     pixel_size_mm=station.pixel_size_mm,
                     saturation=station.saturation,
                 )
-            procedure = Procedure(
-                station, recipes, progress=progress, chip_sink=sink, on_focused=on_focused
-            )
-            procedure.run(report)
+            procedure = Procedure(station, recipes, plan=plan, on_focused=on_focused)
+            inspect_into(report, procedure, progress=progress, chip_sink=sink)
             if sink is not None:
                 sink.write_field(procedure.segmentation_image, report)
             hold()
         except BaseException as exc:
             hold()
             error = exc
+            if procedure is not None:
+                keep_unfinished(report, procedure)
             _stop(report, exc)
         cleanup: Exception | None = None
         try:

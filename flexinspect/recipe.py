@@ -160,6 +160,9 @@ RANGES = {
     # Focus hops: 1 um (a microscope's depth of field) to 2 mm (a coarse step on a long
     # travel; the depth of field of a machine-vision lens is 0.1-1 mm).
     "step": Plausible(0.001, 2.0, "focus step"),
+    # The backlight sweep's step: a silhouette between two frames is at most half a step
+    # from one; beyond 5 mm every lens but a telecentric one blurs thin leads away.
+    "sweep_step": Plausible(0.01, 5.0, "backlight sweep step"),
     # z stages of inspection stations: 0.1 mm (a piezo) to 300 mm.
     "travel": Plausible(0.1, 300.0, "z travel"),
     # Object-side pixels: 0.5 um (a microscope objective) to 2 mm (a wide field).
@@ -318,7 +321,22 @@ class Segmentation(_Model):
     """Step 1: backlight, threshold, blobs, windows."""
 
     lights: LightState = Field(default_factory=LightState.backlight_only)
-    z_mm: float | None = Field(None, description="Where to take the backlight image.")
+    z_mm: float | None = Field(
+        None,
+        description="Where to take the backlight image (one frame, no sweep). Default: "
+        "a sweep over the travel from where the stage is (see sweep).",
+    )
+    sweep: Literal["auto", "off"] = Field(
+        "auto",
+        description="auto: grab the backlight at coarse steps over the travel until every "
+        "part's outline has passed its sharpest, and match each part where it is sharpest "
+        "(its height also starts its autofocus); off: one frame where the stage is.",
+    )
+    sweep_step_mm: PositiveFloat | None = Field(
+        None,
+        description="The sweep's step. Default: twice the smallest coarse focus step of "
+        "the recipes.",
+    )
     threshold: Literal["isodata", "otsu"] | Annotated[float, Field(ge=0)] = "isodata"
     polarity: Literal["dark", "bright"] = "dark"
     min_area_mm2: NonNegativeFloat = 0.5
@@ -354,6 +372,11 @@ class Segmentation(_Model):
     @classmethod
     def _margin(cls, v: float) -> float:
         return _plausible(v, "margin")
+
+    @field_validator("sweep_step_mm")
+    @classmethod
+    def _sweep_step(cls, v: float | None) -> float | None:
+        return None if v is None else _plausible(v, "sweep_step")
 
 
 class Autofocus(_Model):
@@ -1081,6 +1104,14 @@ def _station_travel_problems(r: Recipe, station: tuple[float, float]) -> list[tu
             (
                 ("autofocus", "start_mm"),
                 f"{_n(cfg.start_mm)} mm lies outside {said}; expected a start inside it",
+            )
+        )
+    step = r.segmentation.sweep_step_mm
+    if step is not None and r.segmentation.z_mm is None and step > shi - slo > 0:
+        out.append(
+            (
+                ("segmentation", "sweep_step_mm"),
+                f"{_n(step)} mm is longer than {said}; expected a step inside it",
             )
         )
     z = r.segmentation.z_mm

@@ -101,6 +101,17 @@ class FocusReport(_Model):
         "acquisitions), in order.",
     )
 
+    served_z_mm: float | None = Field(
+        None,
+        description="Where the chip's lit frames were grabbed: its own z, or the z of its "
+        "light group (the tray plan), where it is at least relative_sharpness of its peak.",
+    )
+    relative_sharpness: float | None = Field(
+        None,
+        description="The focus measure at served_z_mm over its peak, from the window's own "
+        "curve (1: lit at its own best z).",
+    )
+
     @classmethod
     def of(cls, result: Any, window_px: tuple[int, int, int, int], **extra: Any) -> FocusReport:
         """The report of a search result (:class:`flexinspect.vision.autofocus.FocusResult`)
@@ -387,12 +398,59 @@ class ChipReport(_Model):
         default_factory=list, description="Every failure and note as an object."
     )
     durations_s: dict[str, float] = Field(default_factory=dict)
-    acquisitions: int = 0
-    round_trips: int | None = None
+    acquisitions: int = Field(
+        0,
+        description="The frames that served the chip (the sum of frames): with the tray "
+        "plan many chips share a frame, so the run's own count is the report's grabs.",
+    )
+    frames: dict[str, int] = Field(
+        default_factory=dict,
+        description="The frames that served the chip by step: sweep (the backlight frames "
+        "it was found and matched in), focus (its focus search, shared with its group), "
+        "illumination (the frames its light state was chosen on, shared with its light "
+        "group).",
+    )
+    round_trips: int | None = Field(
+        None,
+        description="Controller requests of the chip alone (chip plan), or of its own "
+        "lighting and inspection (tray plan: the shared steps are the run's).",
+    )
     replay: ReplayReport | None = Field(
         None, description="On a replayed stack: how its grabs were answered."
     )
     images: dict[str, str] = Field(default_factory=dict)
+
+    @classmethod
+    def of_result(cls, r: Any, pixel_size_mm: float) -> ChipReport:
+        """The report of a chip the procedure finished
+        (:class:`flexinspect.procedure.ChipResult`)."""
+        chip = cls.of_blob(r.index, r.blob, pixel_size_mm, r.family)
+        if r.focus is not None and r.focus_window is not None:
+            chip.focus = FocusReport.of(
+                r.focus,
+                r.focus_window,
+                **r.focus_fields,
+                served_z_mm=r.served_z_mm,
+                relative_sharpness=r.relative_sharpness,
+            )
+        if r.illumination is not None:
+            chip.illumination = IlluminationReport.of(r.illumination, r.illumination_region)
+        if r.measurement is not None:
+            chip.leads = LeadsReport.of(r.measurement, r.expected_leads)
+            chip.body = BodyReport.of(r.measurement, r.body_sources)
+        chip.findings = list(r.findings)
+        chip.failures = list(r.failures)
+        chip.notes = list(r.notes)
+        chip.verdict = r.verdict
+        chip.durations_s = dict(r.durations_s)
+        chip.frames = dict(r.frames)
+        chip.acquisitions = r.acquisitions
+        chip.round_trips = r.round_trips
+        if r.replay is not None:
+            chip.replay = ReplayReport(
+                exact=r.replay.exact, nearest=r.replay.nearest, superposed=r.replay.superposed
+            )
+        return chip
 
     @classmethod
     def of_blob(cls, k: int, blob: Any, pixel_size_mm: float, family: str | None) -> ChipReport:
@@ -438,12 +496,27 @@ class Tool(_Model):
     version: str
 
 
+class SweepReport(_Model):
+    z_mm: list[float] = Field(description="Every backlight frame's z, in the order grabbed.")
+    step_mm: float | None = None
+    stopped: str = Field(
+        description="Why the sweep stopped: bracketed (every outline passed its sharpest), "
+        "travel (an end of the travel), budget, or one z (one frame: segmentation.z_mm, "
+        "sweep: off, or a stage or stack of one z)."
+    )
+
+
 class SegmentationReport(_Model):
     threshold: float
     lights: dict[str, Any]
-    z_mm: float
+    z_mm: float = Field(description="Where the frame of the field picture was grabbed.")
     blobs: int
     rejected: list[dict[str, Any]] = Field(default_factory=list)
+    sweep: SweepReport | None = Field(
+        None,
+        description="The backlight sweep: each part was matched in the frame where its "
+        "outline is sharpest.",
+    )
 
     @classmethod
     def of(
@@ -476,6 +549,19 @@ class Report(_Model):
         default_factory=dict,
         description="Where the time went: the image kernels and the station (grabs, "
         "moves, light changes).",
+    )
+    plan: Literal["tray", "chip"] | None = Field(
+        None,
+        description="tray: frames shared by the windows one grab serves; chip: each chip "
+        "focused and lit alone.",
+    )
+    grabs: int | None = Field(
+        None,
+        description="Frames the run grabbed (shared frames once); chips' acquisitions "
+        "count the frames that served each.",
+    )
+    round_trips: int | None = Field(
+        None, description="Controller requests of the whole run (a Modbus station)."
     )
     segmentation: SegmentationReport | None = None
     chips: list[ChipReport] = Field(default_factory=list)

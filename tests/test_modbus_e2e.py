@@ -137,7 +137,7 @@ def test_open_refuses_a_device_that_is_not_there(tmp_path: Path) -> None:
     reason="flexinspect.vision.leads (lead measurement) is not there yet",
 )
 def test_procedure_over_tcp_keeps_chips_and_counts_round_trips(tmp_path: Path) -> None:
-    from flexinspect.job import new_report
+    from flexinspect.job import inspect_into, new_report
     from flexinspect.procedure import Procedure
     from flexinspect.recipe import load_recipes
     from flexinspect.report import Source
@@ -148,12 +148,12 @@ def test_procedure_over_tcp_keeps_chips_and_counts_round_trips(tmp_path: Path) -
         station = open_station_file(_sim_station(tmp_path, server.port))
         try:
             report = new_report(recipes, Source(kind="station", path="station.yaml"))
-            Procedure(station, recipes).run(report)
+            inspect_into(report, Procedure(station, recipes))
         finally:
             station.close()
     local = SimulatedStation.from_scene(SCENE)
     expected = new_report(recipes, Source(kind="simulate", path=str(SCENE)))
-    Procedure(local, recipes).run(expected)
+    inspect_into(expected, Procedure(local, recipes))
     assert [c.family for c in report.chips] == [c.family for c in expected.chips]
     assert [c.verdict for c in report.chips] == [c.verdict for c in expected.chips]
 

@@ -220,7 +220,8 @@ class Station:
     how the stack answered the grabs so far (:class:`ReplayCounts`); ``round_trips``, on
     a station that talks to a controller, reads the requests sent so far; ``truth`` is
     the ground truth of a simulated scene or a stack that carries one (recordings keep
-    it; the procedure never reads it). ``meta`` holds what a backend tells people (its
+    it; the procedure never reads it); ``z_values``, on a station that can answer a
+    light state only at some z (a replay), lists them. ``meta`` holds what a backend tells people (its
     kind, endpoint, link): diagnostics that no step of the pipeline reads.
     """
 
@@ -235,6 +236,9 @@ class Station:
     round_trips: Callable[[], int] | None = None
     black_level: float | None = 0.0
     truth: dict[str, Any] | None = None
+    #: The only z at which the station can answer a light state (a replayed stack: the
+    #: z it recorded the state at), or None where any z of the travel will do.
+    z_values: Callable[[LightState], list[float]] | None = None
 
     def close(self) -> None:
         """Release the backends (best effort: never raises)."""

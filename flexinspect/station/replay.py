@@ -104,4 +104,5 @@ def replay_station(stack: Stack | str | Path, *, strict: bool | None = None) -> 
         replay_counts=camera.counts,
         black_level=float(stack.black_level),
         truth=stack.truth,
+        z_values=stack.z_values,
     )
