@@ -420,8 +420,8 @@ def curve(
     type=click.Choice(["tray", "chip"]),
     default="tray",
     show_default=True,
-    help="tray: one grab serves every window in focus there (parts grouped by height); "
-    "chip: each chip focused and lit alone, the paper's loop.",
+    help="How to plan the run: tray shares each grab among the windows in focus there "
+    "(parts grouped by height); chip focuses and lights each chip alone, the paper's loop.",
 )
 @click.pass_context
 def run(
@@ -560,8 +560,8 @@ def _source(
     type=click.Choice(["tray", "chip"]),
     default="tray",
     show_default=True,
-    help="tray: one grab serves every window in focus there (parts grouped by height); "
-    "chip: each chip focused and lit alone, the paper's loop.",
+    help="How to plan the run: tray shares each grab among the windows in focus there "
+    "(parts grouped by height); chip focuses and lights each chip alone, the paper's loop.",
 )
 @click.pass_context
 def record(

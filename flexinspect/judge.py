@@ -28,7 +28,7 @@ from flexinspect.report import Finding, LeadRef, Severity, Verdict
 
 #: Checks whose failure means the chip could not be judged at all (verdict error,
 #: whatever else was found).
-BLOCKING = ("focus", "border", "recipe_match", "segmentation")
+BLOCKING = ("focus", "border", "recipe_match", "segmentation", "interrupted")
 
 
 def _in_fail_on(check: str, fail_on: Iterable[str]) -> bool:

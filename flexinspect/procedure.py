@@ -436,9 +436,10 @@ class Procedure:
         if not parts:
             message = "no object found in the backlight image" + self._frame_levels(first.image)
             if len(sweep.frames) > 1:
-                message = message.replace(
-                    "in the backlight image",
-                    f"in the {len(sweep.frames)} backlight frames of the sweep",
+                zs = sweep.z_mm
+                message += (
+                    f"; nor in any of the {len(zs)} frames of the backlight sweep "
+                    f"(z {min(zs):g} .. {max(zs):g} mm)"
                 )
         event = Segmented(
             segmentation=frame.segmentation,

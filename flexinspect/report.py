@@ -325,6 +325,7 @@ CHECKS = (
     "border",
     "measurement",
     "drift",
+    "interrupted",
 )
 Check = Literal[CHECKS]  # type: ignore[valid-type]
 

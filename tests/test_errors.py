@@ -124,7 +124,7 @@ class Observed:
         monkeypatch.setattr(stations, "open_simulated", opener)
 
 
-def _boom_after_lights(self: Procedure, report: Report) -> None:
+def _boom_after_lights(self: Procedure) -> None:
     self.station.lights.apply(LightState.all_leds(3))
     raise RuntimeError("boom\nwith a second line")
 
@@ -208,21 +208,25 @@ class SignallingCamera:
 
 def test_sighup_mid_run_is_handled_like_ctrl_c(tmp_path: Path) -> None:
     station = stations.open_simulated(SMALL)
-    station.camera = SignallingCamera(station.camera, at=22, signum=signal.SIGHUP)  # chip 2
+    # in chip 2 with the chip plan: a backlight sweep of 3 frames, chip 1's 15 or so
+    station.camera = SignallingCamera(station.camera, at=25, signum=signal.SIGHUP)
     before = signal.getsignal(signal.SIGHUP)
     out = tmp_path / "r.json"
     with pytest.raises(Interrupted) as caught:
-        run_job(RECIPES, lambda: station, Source(kind="simulate", path=str(SMALL)), out)
+        run_job(
+            RECIPES, lambda: station, Source(kind="simulate", path=str(SMALL)), out, plan="chip"
+        )
     assert caught.value.signum == signal.SIGHUP
     assert signal.getsignal(signal.SIGHUP) is before  # handlers restored
     data = json.loads(out.read_text())
     assert data["interrupted"] is True and data["error"] == "interrupted by SIGHUP"
-    assert len(data["chips"]) == 1  # chip 1 was done
+    interrupted = ["interrupted" in [f["check"] for f in c["findings"]] for c in data["chips"]]
+    assert interrupted == [False, True, True]  # chip 1 was done, the others are kept
     assert station.lights.state.is_off()
 
 
 def test_the_cli_exits_128_plus_the_signal(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    def term(self: Procedure, report: Report) -> None:
+    def term(self: Procedure) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(5)  # the handler raises before this ends
 
@@ -292,12 +296,12 @@ def test_sigterm_over_modbus_turns_the_lights_off_and_writes_the_report(tmp_path
     config, _ = load_station(station_file(1502))
     out = tmp_path / "r.json"
     with running_server(config, config_dir=tmp_path, speed_mm_s=500.0) as server:
-        cmd = [sys.executable, "-m", "flexinspect", "run", *RECIPES,
+        cmd = [sys.executable, "-m", "flexinspect", "run", *RECIPES, "--plan", "chip",
                "--station", str(station_file(server.port)), "--out", str(out)]  # fmt: skip
         proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
-            # chip 1 is in the report once chip 2 is announced (procedure.py prints a
-            # chip's line just before it appends the chip)
+            # chip 1 is in the report once chip 2 is announced (job.py prints a chip's
+            # line just after it appends the chip)
             _read_until(proc, "chip 2/3", timeout_s=90)
             proc.send_signal(signal.SIGTERM)
             _, rest = proc.communicate(timeout=30)
@@ -311,5 +315,6 @@ def test_sigterm_over_modbus_turns_the_lights_off_and_writes_the_report(tmp_path
     assert "Traceback" not in rest
     data = json.loads(out.read_text())
     assert data["interrupted"] is True and data["error"] == "interrupted by SIGTERM"
-    assert 1 <= len(data["chips"]) < 3
+    done = [c for c in data["chips"] if "interrupted" not in [f["check"] for f in c["findings"]]]
+    assert 1 <= len(done) < 3
     assert lights.is_off()

@@ -214,15 +214,17 @@ def test_a_station_fault_mid_run_exits_3_and_keeps_the_chips(
     out = tmp_path / "report.json"
     with running_server(config, config_dir=tmp_path, speed_mm_s=500.0, faults=faults) as srv:
         station_file = _station_file(tmp_path, srv.port, f"{{simulated: {scene}}}")
-        result = CliRunner().invoke(
-            main, ["run", *recipes, "--station", str(station_file), "--out", str(out), "--quiet"]
-        )
+        cmd = ["run", *recipes, "--station", str(station_file), "--out", str(out), "--quiet"]
+        result = CliRunner().invoke(main, [*cmd, "--plan", "chip"])  # chip by chip
         lights_after = srv.state.lights()
     assert result.exit_code == 3, result.stderr
     errors = [line for line in result.stderr.splitlines() if line.startswith("flexinspect:")]
     assert len(errors) == 1 and said in errors[0], result.stderr
     data = json.loads(out.read_text())
     assert data["interrupted"] is True and said in data["error"]
-    assert 1 <= len(data["chips"]) < 4
-    assert all(c["verdict"] in ("pass", "fail") and c["round_trips"] > 0 for c in data["chips"])
+    done = [c for c in data["chips"] if "interrupted" not in [f["check"] for f in c["findings"]]]
+    assert 1 <= len(done) < 4
+    assert all(c["verdict"] in ("pass", "fail") and c["round_trips"] > 0 for c in done)
+    # the parts not finished are kept, judged error
+    assert len(data["chips"]) == data["segmentation"]["blobs"] == 4
     assert lights_after.is_off()

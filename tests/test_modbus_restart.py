@@ -193,7 +193,8 @@ def test_a_restart_mid_run_exits_3_with_the_report_and_lights_off(
     assert len(errors) == 1 and "the device restarted" in errors[0], result.stderr
     data = json.loads(out.read_text())
     assert data["interrupted"] is True and "the device restarted" in data["error"]
-    assert len(data["chips"]) < 4
+    done = [c for c in data["chips"] if "interrupted" not in [f["check"] for f in c["findings"]]]
+    assert len(done) < 4
     assert lights_after.is_off()
 
 

@@ -208,16 +208,44 @@ def test_a_fault_mid_run_keeps_the_chips_already_inspected(
     tmp_path: Path, exc: BaseException
 ) -> None:
     station = open_simulated(SCENES / "inspect-defects.yaml")
-    station.camera = FailingCamera(station.camera, fail_at=33, exc=exc)  # inside chip 3
+    # inside chip 3 with the chip plan (a backlight sweep of 3 frames, then about 15
+    # frames per chip)
+    station.camera = FailingCamera(station.camera, fail_at=36, exc=exc)
     out = tmp_path / "r.json"
     with pytest.raises(type(exc)):
-        run_job(RECIPES, lambda: station, Source(kind="simulate", path="x"), out)
+        run_job(RECIPES, lambda: station, Source(kind="simulate", path="x"), out, plan="chip")
     data = json.loads(out.read_text())
     assert data["interrupted"] is True
-    assert len(data["chips"]) == 2  # chips 1 and 2 were done
-    assert all(c["verdict"] in ("pass", "fail") for c in data["chips"])
+    assert [c["id"] for c in data["chips"]] == [1, 2, 3, 4]  # every part segmented is kept
+    done, rest = data["chips"][:2], data["chips"][2:]
+    assert all(c["verdict"] in ("pass", "fail") for c in done)  # chips 1 and 2 were done
+    for c in rest:  # what was measured of the others is kept, judged error
+        assert c["verdict"] == "error"
+        assert [f["check"] for f in c["findings"]] == ["interrupted"]
     assert station.lights.state.is_off()  # switched off on the way out
     assert data["error"]
+
+
+@pytest.mark.parametrize("fail_at", [2, 8, 20, 30])
+def test_a_fault_in_a_tray_run_keeps_every_part(tmp_path: Path, fail_at: int) -> None:
+    """With the tray plan a chip is done only after its group's shared steps: a fault
+    anywhere keeps every part segmented so far, the done ones judged, the rest error
+    with what was measured of them."""
+    station = open_simulated(SCENES / "inspect-defects.yaml")
+    station.camera = FailingCamera(station.camera, fail_at=fail_at, exc=HardwareError("lost"))
+    out = tmp_path / "r.json"
+    with pytest.raises(HardwareError):
+        run_job(RECIPES, lambda: station, Source(kind="simulate", path="x"), out)
+    data = json.loads(out.read_text())
+    assert data["interrupted"] is True and data["plan"] == "tray"
+    ids = [c["id"] for c in data["chips"]]
+    assert ids == sorted(ids)
+    if data["segmentation"] is not None:
+        assert len(ids) == data["segmentation"]["blobs"]
+    for c in data["chips"]:
+        if c["verdict"] == "error":
+            assert "interrupted" in [f["check"] for f in c["findings"]]
+    assert station.lights.state.is_off()
 
 
 def test_cli_run_writes_report_and_images(tmp_path: Path) -> None:
