@@ -16,11 +16,20 @@ results flagged focused, for all starts and for starts within 10 DOF of the focu
 the ratios against hill_climb and whether the goals are met. It also runs a null scene
 (no texture, noise only) to show how often a search wrongly claims focus.
 
+The group section compares one ``autofocus_windows`` search for k windows with one
+``bracket`` per window on the same frames: k patches of their own 1/f texture side by
+side in one frame, each in focus at its own z (nearly one height: within +-0.25 DOF of
+the group's z; spread: within +-2 DOF), with or without height estimates (the truth plus
+Gaussian error of 1 DOF), optionally one patch without texture. It prints the grabs of
+the group, of the k searches and their ratio, the errors in fine steps (against the
+truth and against the window's own bracket), and the share focused.
+
 It prints, never asserts, and exits 0. Usage::
 
     .venv/bin/python bench/autofocus.py            # 200 trials per setting
     .venv/bin/python bench/autofocus.py --quick    # 40 trials, 2 % noise, linear blur
     .venv/bin/python bench/autofocus.py --trials 500 --blur quadrature
+    .venv/bin/python bench/autofocus.py --group-only --trials 100
 """
 
 from __future__ import annotations
@@ -309,6 +318,187 @@ def goals(table: dict[tuple[str, str], Summary], name: str, blur: str) -> None:
     print(f"  (largest acquisition count within 10 DOF: {near.acq_max})")
 
 
+# ------------------------------------------------------------------ group section
+
+GROUP_PATCH = 64  # px: the side of each window
+GROUP_HINT_SIGMA = DOF  # mm: the error of the height estimates
+
+
+class GroupScene:
+    """z -> one 8-bit frame of k patches side by side, patch i in focus at ``z0s[i]``
+    (None: a patch without texture), each with fresh noise at every call."""
+
+    def __init__(
+        self,
+        patches: list[np.ndarray],
+        z0s: list[float],
+        *,
+        model: str,
+        noise: float,
+        rng: np.random.Generator,
+    ) -> None:
+        self.scenes = [
+            DefocusScene(p, z0, model=model, noise=noise, rng=rng)
+            for p, z0 in zip(patches, z0s, strict=True)
+        ]
+
+    def __call__(self, z: float) -> np.ndarray:
+        return np.hstack([scene(z) for scene in self.scenes])
+
+    @property
+    def windows(self) -> list[tuple[int, int, int, int]]:
+        return [(i * GROUP_PATCH, 0, GROUP_PATCH, GROUP_PATCH) for i in range(len(self.scenes))]
+
+
+@dataclass
+class GroupTrial:
+    k: int
+    grabs_group: int
+    grabs_single: int
+    err_group: list[float]  # fine steps, textured windows
+    err_single: list[float]
+    gap: list[float]  # |group - bracket| per textured window, fine steps
+    focused_group: float
+    focused_single: float
+    null_focused: int  # the textureless window claimed focused (0 or 1)
+    travel_group: float
+    travel_single: float
+    clusters: int
+
+
+def group_trial(
+    *,
+    k: int,
+    spread_dof: float,
+    hints: bool,
+    null: bool,
+    i: int,
+    seed: int,
+    model: str,
+    measure: str,
+) -> GroupTrial:
+    rng = np.random.default_rng([seed, 77, k, round(spread_dof * 100), int(hints), int(null), i])
+    centre = float(rng.uniform(TRAVEL[0] + 1.0, TRAVEL[1] - 1.0))
+    z0s = [centre + float(rng.uniform(-spread_dof, spread_dof)) * DOF for _ in range(k)]
+    start = float(rng.uniform(*TRAVEL))
+    patches = [texture(rng, GROUP_PATCH) for _ in range(k)]
+    if null:
+        patches[-1] = np.full((GROUP_PATCH, GROUP_PATCH), 0.5 * FULL_SCALE)
+    estimates: list[float | None] | None = None
+    if hints:
+        estimates = [z + float(rng.normal(0, GROUP_HINT_SIGMA)) for z in z0s]
+    common: dict[str, Any] = {
+        "coarse_step_mm": COARSE,
+        "fine_step_mm": FINE,
+        "travel_mm": TRAVEL,
+        "measure": measure,
+    }
+    scene = GroupScene(
+        patches, z0s, model=model, noise=GOAL_NOISE, rng=np.random.default_rng([seed, i, 1])
+    )
+    g = af.autofocus_windows(
+        scene,
+        windows=scene.windows,
+        start_mm=start,
+        hints_mm=estimates,
+        max_acquisitions=max(SEARCH_BUDGET, 10 * k),
+        **common,
+    )
+    singles = []
+    for j, window in enumerate(scene.windows):
+        solo = GroupScene(
+            patches, z0s, model=model, noise=GOAL_NOISE, rng=np.random.default_rng([seed, i, 2, j])
+        )
+        # A single search starts at its window's estimate when there is one.
+        s0 = start if estimates is None else min(max(estimates[j] or start, TRAVEL[0]), TRAVEL[1])
+        singles.append(
+            af.bracket(solo, start_mm=s0, window=window, max_acquisitions=SEARCH_BUDGET, **common)
+        )
+    textured = range(k - 1) if null else range(k)
+    return GroupTrial(
+        k=k,
+        grabs_group=g.grabs,
+        grabs_single=sum(r.acquisitions for r in singles),
+        err_group=[abs(g.results[j].z_mm - z0s[j]) / FINE for j in textured],
+        err_single=[abs(singles[j].z_mm - z0s[j]) / FINE for j in textured],
+        gap=[abs(g.results[j].z_mm - singles[j].z_mm) / FINE for j in textured],
+        focused_group=float(np.mean([g.results[j].focused for j in textured])),
+        focused_single=float(np.mean([singles[j].focused for j in textured])),
+        null_focused=int(null and g.results[-1].focused),
+        travel_group=g.travel_mm,
+        travel_single=sum(r.travel_mm for r in singles),
+        clusters=len(g.clusters()),
+    )
+
+
+GROUP_HEADER = (
+    f"{'k':>2} {'spread':>6} {'hints':>5} {'null':>4} {'n':>4} {'grabs':>6} {'max':>4} "
+    f"{'k brk':>6} {'ratio':>6} {'med g':>6} {'p95 g':>6} {'med b':>6} {'p95 b':>6} "
+    f"{'g-b p95':>7} {'foc g':>6} {'foc b':>6} {'travel':>7} {'clust':>5}"
+)
+
+
+def group_section(*, trials: int, seed: int, model: str, measure: str) -> None:
+    """The group search against one bracket per window (see the module docstring)."""
+    print(
+        f"\n== group search (autofocus_windows) vs one bracket per window: {model} blur, "
+        f"{GOAL_NOISE:.0%} noise, {GROUP_PATCH} px windows side by side, start uniform over"
+        f" the travel, {trials} trials per row"
+    )
+    print(
+        "   grabs = frames of the group search (mean), k brk = acquisitions of the k"
+        " brackets (mean), ratio = median over trials of grabs / k brk; errors |z* - z0| in"
+        " fine steps (g group, b bracket; med/p95 over windows); g-b = |group - bracket|;"
+        " travel = group / k brackets (mean mm); clust = mean clusters at 0.9"
+    )
+    print(GROUP_HEADER)
+    settings = [
+        (1, 0.25, False, False),
+        (4, 0.25, False, False),
+        (8, 0.25, False, False),
+        (8, 0.25, True, False),
+        (4, 2.0, False, False),
+        (4, 2.0, True, False),
+        (4, 0.25, False, True),
+        (4, 0.25, True, True),
+    ]
+    for k, spread, hints, null in settings:
+        rows = [
+            group_trial(
+                k=k,
+                spread_dof=spread,
+                hints=hints,
+                null=null,
+                i=i,
+                seed=seed,
+                model=model,
+                measure=measure,
+            )
+            for i in range(trials)
+        ]
+        eg = np.concatenate([r.err_group for r in rows])
+        eb = np.concatenate([r.err_single for r in rows])
+        gap = np.concatenate([r.gap for r in rows])
+        ratio = float(np.median([r.grabs_group / r.grabs_single for r in rows]))
+        tg = float(np.mean([r.travel_group for r in rows]))
+        ts = float(np.mean([r.travel_single for r in rows]))
+        print(
+            f"{k:>2} {spread:>5g}D {'yes' if hints else 'no':>5} {'yes' if null else 'no':>4} "
+            f"{len(rows):>4} {np.mean([r.grabs_group for r in rows]):>6.1f} "
+            f"{max(r.grabs_group for r in rows):>4} "
+            f"{np.mean([r.grabs_single for r in rows]):>6.1f} {ratio:>6.2f} "
+            f"{np.median(eg):>6.3f} {np.percentile(eg, 95):>6.3f} "
+            f"{np.median(eb):>6.3f} {np.percentile(eb, 95):>6.3f} "
+            f"{np.percentile(gap, 95):>7.3f} "
+            f"{np.mean([r.focused_group for r in rows]):>6.0%} "
+            f"{np.mean([r.focused_single for r in rows]):>6.0%} "
+            f"{tg / ts:>7.2f} {np.mean([r.clusters for r in rows]):>5.1f}"
+        )
+        if null:
+            wrong = sum(r.null_focused for r in rows)
+            print(f"   the textureless window was claimed focused in {wrong} of {len(rows)}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--trials", type=int, default=200, help="trials per setting")
@@ -320,6 +510,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--measure", default="sobel_variance")
     parser.add_argument(
         "--searches", default=",".join(SEARCHES), help="comma-separated search names"
+    )
+    parser.add_argument(
+        "--group-only", action="store_true", help="only the group section (autofocus_windows)"
     )
     args = parser.parse_args(argv)
     trials = 40 if args.quick else args.trials
@@ -350,6 +543,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{SPEED_MM_S:g} mm/s; {SCAN_GAUSS} = the scan's acquisitions, Gaussian refinement"
     )
     t_start = time.perf_counter()
+    if args.group_only:
+        group_section(trials=trials, seed=args.seed, model=blurs[0], measure=args.measure)
+        print(f"\ntotal runtime {time.perf_counter() - t_start:.1f} s")
+        return 0
     tables: dict[tuple[str, float], dict[tuple[str, str], Summary]] = {}
     for blur in blurs:
         for noise in noises:
@@ -395,6 +592,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in searches:
                 if name not in ("hill_climb", "scan"):
                     goals(table, name, blur)
+    group_section(trials=max(20, trials // 2), seed=args.seed, model=blurs[0], measure=args.measure)
     print(f"\ntotal runtime {time.perf_counter() - t_start:.1f} s")
     return 0
 

@@ -7,6 +7,12 @@ a search of our own that needs fewer acquisitions for the same accuracy (see its
 docstring for what ``bench/autofocus.py`` measured); :func:`scan` is the exhaustive
 baseline. :func:`autofocus` dispatches by name through :data:`SEARCHES`.
 
+:func:`autofocus_windows` is one search for a group of windows: the camera sees the whole
+field and the lights are global, so every frame it grabs is measured in every window and
+each window gets the result a search of its own would judge from that curve.
+:func:`group_by_focus` then clusters the windows so that one z serves each cluster, by
+:func:`relative_sharpness`.
+
 Every search runs over a *source*, either
 
 * a stage and a camera, duck-typed (:class:`ZStage`, :class:`Camera`): the stage has
@@ -34,7 +40,7 @@ Nothing here imports ``flexinspect.station``, ``flexinspect.sim`` or the CLI.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -45,6 +51,7 @@ from flexinspect.vision.focus import DEFAULT_MEASURE, Window, crop_window, get_m
 __all__ = [
     "DEFAULT_MIN_SNR",
     "DEFAULT_SEARCH",
+    "GROUP_SEARCH",
     "REASON_BRACKET",
     "REASON_BUDGET",
     "REASON_FLAT",
@@ -54,16 +61,21 @@ __all__ = [
     "Camera",
     "FocusProbe",
     "FocusResult",
+    "GroupFocus",
     "ZStage",
     "autofocus",
+    "autofocus_windows",
     "bracket",
     "fine_bracketed",
     "focus_confidence",
     "focus_significance",
     "frame_noise",
+    "group_by_focus",
     "hill_climb",
     "parabolic_peak",
+    "relative_sharpness",
     "scan",
+    "sharpness_interval",
 ]
 
 #: A focus measure: ``f(image, window=None) -> float`` (larger is sharper).
@@ -543,16 +555,27 @@ class FocusProbe:
         if self.acquisitions >= self.max_acquisitions:
             raise _BudgetExhausted
         z = self.move(z_mm)
+        point = self.record(z, self.frame(z))
+        self._cache[key] = point
+        return point
+
+    def frame(self, z_mm: float) -> Any:
+        """One frame where the stage is (``z_mm``, its actual position): the camera's
+        grab, or ``image_at(z_mm)`` for a function source. No move, no books."""
         if self.image_at is not None:
-            image = self.image_at(z)
-        else:
-            assert self.camera is not None
-            image = self.camera.grab()
+            return self.image_at(z_mm)
+        assert self.camera is not None
+        return self.camera.grab()
+
+    def record(self, z_mm: float, image: Any) -> tuple[float, float]:
+        """Measure ``image``, grabbed at ``z_mm``, on the window and add it to the books
+        (curve, acquisitions, noise estimate, peak frame): :meth:`sample` after its move
+        and grab, or a group search that shares one frame among the probes of its
+        windows (:func:`autofocus_windows`)."""
         value = self.measure_image(image)
         self.acquisitions += 1
-        self.curve.append((z, value))
-        self._cache[key] = (z, value)
-        return z, value
+        self.curve.append((z_mm, value))
+        return z_mm, value
 
     def measure_image(self, image: Any) -> float:
         """The focus measure of ``image`` on the window only."""
@@ -722,13 +745,7 @@ def _configure(
     if snr < 0:
         raise ValueError(f"min_snr: must be >= 0 (got {min_snr!r})")
     if window is not None:
-        try:
-            x, y, w, h = (int(v) for v in window)
-        except (TypeError, ValueError):
-            raise ValueError(f"window: expected (x, y, w, h) (got {window!r})") from None
-        if w <= 0 or h <= 0 or x < 0 or y < 0:
-            raise ValueError(f"window: expected x, y >= 0 and w, h > 0 (got {window!r})")
-        window = (x, y, w, h)
+        window = _check_window("window", window)
     probe = FocusProbe(
         stage,
         cam,
@@ -757,6 +774,18 @@ def _configure(
     return probe, cfg, params
 
 
+def _check_window(name: str, window: Any) -> Window:
+    """``window`` as ``(x, y, w, h)`` of ints; ``ValueError`` naming ``name`` if it is not
+    one (x, y >= 0, w, h > 0)."""
+    try:
+        x, y, w, h = (int(v) for v in window)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected (x, y, w, h) (got {window!r})") from None
+    if w <= 0 or h <= 0 or x < 0 or y < 0:
+        raise ValueError(f"{name}: expected x, y >= 0 and w, h > 0 (got {window!r})")
+    return (x, y, w, h)
+
+
 def _run(
     name: str,
     core: Callable[[FocusProbe, _Config], _Outcome],
@@ -772,13 +801,39 @@ def _run(
         outcome = _Outcome(
             best, f"{REASON_BUDGET} ({probe.acquisitions} of {probe.max_acquisitions})"
         )
-    values = [v for _, v in probe.curve]
+    z_final = probe.approach(outcome.z, cfg.approach, cfg.backlash)
+    return _finish(name, probe, probe, cfg, params, outcome, z_final)
+
+
+def _finish(
+    name: str,
+    books: FocusProbe,
+    motion: FocusProbe,
+    cfg: _Config,
+    params: dict[str, Any],
+    outcome: _Outcome,
+    z_mm: float,
+) -> FocusResult:
+    """The result of a search of one window: the rules that decide ``focused``.
+
+    ``books`` holds the window's measures (its curve, acquisitions, noise estimate and
+    peak frame), ``motion`` the stage's books (travel, reversals): the same probe for a
+    single search, a window's probe and the group's mover for :func:`autofocus_windows`,
+    so that every window of a group is judged exactly as a search of its own would be.
+    ``outcome`` is what the search concluded (its estimate and a reason, or None);
+    ``z_mm`` the z reported (where a single search left the stage; a group's estimate).
+    In order: a curve of equal values is flat; a confidence below ``min_confidence`` is
+    weak; a fine step above a quarter of the travel cannot bracket; a rise below
+    ``min_snr`` spreads of the noise is weak; a best point without measured neighbours
+    within a fine step on both sides is not bracketed. The first reason found stands
+    (the fine-step check overrides).
+    """
+    values = [v for _, v in books.curve]
     reason = outcome.reason
-    if _all_equal(probe):
+    if _all_equal(books):
         flat = f"{REASON_FLAT}: all {len(values)} measured values are equal"
         reason = flat if reason is None or reason.startswith(REASON_FLAT) else f"{flat}; {reason}"
-    z_final = probe.approach(outcome.z, cfg.approach, cfg.backlash)
-    confidence = focus_confidence(probe.curve)
+    confidence = focus_confidence(books.curve)
     if reason is None and confidence < cfg.min_confidence:
         reason = (
             f"{REASON_WEAK}: confidence {confidence:.3f} < min_confidence {cfg.min_confidence:g}"
@@ -788,23 +843,23 @@ def _run(
             f"{REASON_BRACKET}: the fine step {cfg.fine:g} mm is not below a quarter of the "
             f"travel ({cfg.hi - cfg.lo:g} mm)"
         )
-    sig = focus_significance(probe)
+    sig = focus_significance(books)
     if reason is None and sig.snr is not None and sig.snr < cfg.min_snr:
         reason = (
             f"{REASON_WEAK}: the curve rises {sig.snr:.1f} x the spread of the measure on "
             f"its frames' noise (sigma {sig.sigma:.3g} grey levels), needs {cfg.min_snr:g}"
         )
-    bracketed = fine_bracketed(probe.curve, cfg.fine)
+    bracketed = fine_bracketed(books.curve, cfg.fine)
     if reason is None and not bracketed:
         reason = f"{REASON_BRACKET} ({cfg.fine:g} mm)"
     return FocusResult(
-        z_mm=z_final,
-        measure=probe.measure_name,
+        z_mm=z_mm,
+        measure=books.measure_name,
         search=name,
-        acquisitions=probe.acquisitions,
-        curve=list(probe.curve),
-        travel_mm=probe.travel_mm,
-        reversals=probe.reversals,
+        acquisitions=books.acquisitions,
+        curve=list(books.curve),
+        travel_mm=motion.travel_mm,
+        reversals=motion.reversals,
         confidence=confidence,
         focused=reason is None,
         reason=reason,
@@ -1313,3 +1368,826 @@ def autofocus(
     if camera is None:
         return fn(source, **params)
     return fn(source, camera, **params)
+
+
+# ------------------------------------------------------------------ group search
+
+#: The name of the group search (``FocusResult.search`` of its results).
+GROUP_SEARCH = "group"
+#: Rounds of fine sampling at most, each one monotone sweep over the union of targets.
+_FINE_ROUNDS = 4
+#: A position within this fraction of a fine step of a lattice point (or of a travel
+#: limit) is on it: the stage reports where it actually is (to its resolution), and the
+#: walk steps on from there.
+_LATTICE_EPS = 0.05
+
+
+@dataclass(frozen=True)
+class _Lattice:
+    """The z positions of a group search: ``anchor + n * step`` inside ``[lo, hi]``, and
+    the two travel limits. Every position is computed from its integer n, so one z is
+    always the same float and the probe's cache recognises it."""
+
+    anchor: float
+    step: float
+    lo: float
+    hi: float
+
+    def at(self, n: int) -> float:
+        # Rounded to 1e-12 mm: 0.9 rather than 0.9000000000000001 in the curves.
+        return min(max(round(self.anchor + n * self.step, 12), self.lo), self.hi)
+
+    def snap(self, z: float) -> float:
+        """The position nearest ``z``."""
+        return self.at(round((z - self.anchor) / self.step))
+
+    def shift(self, z: float, k: int) -> float:
+        """The position ``k`` (non-zero) lattice steps from ``z`` (a lattice point or a
+        limit between two), clipped to the travel."""
+        n = (z - self.anchor) / self.step
+        base = math.floor(n + _LATTICE_EPS) if k > 0 else math.ceil(n - _LATTICE_EPS)
+        return self.at(base + k)
+
+
+class _GroupProbe:
+    """One stage and one camera for many windows: every frame is measured in each.
+
+    ``mover`` (a :class:`FocusProbe` without a window) moves the stage and keeps the
+    motion's books (travel, reversals, moves); ``members[i]`` keeps window i's books
+    (curve, acquisitions, noise estimate, peak frame) through
+    :meth:`FocusProbe.record`, and never moves. The budget counts grabs."""
+
+    def __init__(self, mover: FocusProbe, members: list[FocusProbe]) -> None:
+        self.mover = mover
+        self.members = members
+        self.grabs = 0
+        self.z_samples: list[float] = []
+        self._cache: dict[float, float] = {}
+        #: Each window's least sharp frame so far (cropped), for :class:`_Significance`.
+        self.low: list[np.ndarray | None] = [None] * len(members)
+
+    def has(self, z_mm: float) -> bool:
+        return round(float(z_mm), 9) in self._cache
+
+    def sample(self, z_mm: float) -> float:
+        """Move to ``z_mm``, grab one frame, measure it in every window; the actual z.
+        A z already sampled is not grabbed again."""
+        key = round(float(z_mm), 9)
+        if key in self._cache:
+            return self._cache[key]
+        if self.grabs >= self.mover.max_acquisitions:
+            raise _BudgetExhausted
+        z = self.mover.move(z_mm)
+        image = self.mover.frame(z)
+        for i, member in enumerate(self.members):
+            _, value = member.record(z, image)
+            if self.low[i] is None or value < min(v for _, v in member.curve[:-1]):
+                crop = (
+                    np.asarray(image)
+                    if member.window is None
+                    else crop_window(image, member.window)
+                )
+                self.low[i] = np.array(crop, dtype=np.float32)
+        self.grabs += 1
+        self.z_samples.append(z)
+        self._cache[key] = z
+        return z
+
+    def extent(self, d: int) -> float:
+        """The outermost z sampled on side ``d``."""
+        return max(self.z_samples) if d > 0 else min(self.z_samples)
+
+
+def _best(curve: list[_Point]) -> _Point:
+    return max(curve, key=lambda p: p[1])
+
+
+def _varies(curve: list[_Point]) -> bool:
+    """The curve changed by more than ``_SIGNIFICANT`` of its largest value."""
+    values = [v for _, v in curve]
+    return max(values) * (1 - _SIGNIFICANT) > min(values)
+
+
+class _Significance:
+    """Whether each window's curve has shown a peak rather than the noise of the far
+    tails: it changed by more than ``_SIGNIFICANT`` (the rule of :func:`bracket`'s walk)
+    *and* it rises at least ``min_snr`` times the spread of the measure on its least
+    sharp frame (that frame plus noise of the window's own sigma, 16 seeded draws; not
+    tested for a measure of the caller's, whose response to noise is not known).
+
+    Far from focus a window of 64 x 64 pixels varies by 10 % from frame to frame on
+    noise alone, so a 20 % "fall" on both sides of a noisy point happens there, and the
+    walk would stop on it; this test tells that from a peak. It is measured on the least
+    sharp frame, not on the best one as :func:`focus_significance` is: on a frame with
+    texture the measure's spread grows with the texture (signal-times-noise terms), so
+    a coarse sample on the shoulder of a real peak would not pass the final test yet,
+    while it stands far above the spread of the tails. Memoised per curve length."""
+
+    def __init__(self, gp: _GroupProbe, cfg: _Config) -> None:
+        self.gp = gp
+        self.cfg = cfg
+        self._memo: dict[int, tuple[int, bool]] = {}
+
+    def __call__(self, i: int) -> bool:
+        probe = self.gp.members[i]
+        n = len(probe.curve)
+        hit = self._memo.get(i)
+        if hit is not None and hit[0] == n:
+            return hit[1]
+        ok = _varies(probe.curve)
+        low = self.gp.low[i]
+        if ok and probe.named_measure and probe.noise_sigma is not None and low is not None:
+            sigma = max(probe.noise_sigma, QUANTISATION_SIGMA)
+            rng = np.random.default_rng(0)
+            draws = [
+                float(
+                    probe._measure(low + sigma * rng.standard_normal(low.shape).astype(np.float32))
+                )
+                for _ in range(_NOISE_FRAMES)
+            ]
+            spread = float(np.std(draws, ddof=1))
+            values = [v for _, v in probe.curve]
+            if math.isfinite(spread) and spread > 0:
+                ok = (max(values) - min(values)) / spread >= self.cfg.min_snr
+        self._memo[i] = (n, ok)
+        return ok
+
+
+def _at_limit(z: float, d: int, cfg: _Config) -> bool:
+    """``z`` is the travel limit on side ``d`` (as near as the stage gets to it)."""
+    return abs(z - (cfg.hi if d > 0 else cfg.lo)) <= max(_Z_EPS, _LATTICE_EPS * cfg.fine)
+
+
+def _needs_side(
+    curve: list[_Point],
+    d: int,
+    extent: float,
+    cfg: _Config,
+    hint: float | None,
+    tol: float,
+    significant: bool,
+) -> bool:
+    """Whether the coarse walk must go on toward ``d`` for this window. Not when the walk
+    is at the travel limit there; not when the window's curve is significant (see
+    :class:`_Significance`) and fell by ``_SIGNIFICANT`` beyond its best point on that
+    side (the rule of :func:`bracket`'s walk); not when the window has a height estimate,
+    its curve is not significant and the walk is ``tol`` past the estimate (a window
+    without texture gives up there instead of dragging its group to both limits)."""
+    if _at_limit(extent, d, cfg):
+        return False
+    if significant:
+        best = _best(curve)
+        beyond = [v for z, v in curve if (z - best[0]) * d > _Z_EPS]
+        return not (beyond and min(beyond) < best[1] * (1 - _SIGNIFICANT))
+    return not (hint is not None and (extent - hint) * d >= tol - _Z_EPS)
+
+
+def _estimate(a: _Point, b: _Point, c: _Point, fine: float) -> float:
+    """The peak estimate from the best point ``b`` and its measured neighbours, as
+    :func:`_refine` makes it: the V apex in ``1 / F`` across a wide bracket, else the
+    Gaussian (log-parabola) vertex."""
+    h = fine * _FINAL_SPACING
+    if max(b[0] - a[0], c[0] - b[0]) > _V_WIDE * h:
+        u = _v_peak(a, b, c, _V_POWER)
+        if u is not None:
+            return u
+    return _log_parabolic_peak(a, b, c)
+
+
+def _fine_targets(
+    curve: list[_Point], cfg: _Config, lat: _Lattice, sampled: Callable[[float], bool]
+) -> list[float]:
+    """The lattice positions this window still wants: none when its best point has
+    measured neighbours within one fine step on both sides (or is at a travel limit
+    with its inward fine neighbour measured); else the position nearest its peak
+    estimate and that position's two lattice neighbours (the best point's missing
+    neighbours when those are all ``sampled`` already, so that every round progresses)."""
+    best = _best(curve)
+    a, c = _neighbours(curve, best)
+    reach = 1.05 * cfg.fine + 1e-6  # as fine_bracketed
+    if a is None and c is None:
+        return []
+    if a is None or c is None:
+        inward = 1 if a is None else -1
+        if not _at_limit(best[0], -inward, cfg):
+            return []  # the edge of a walk bounded by a height estimate: nothing to refine
+        other = c if a is None else a
+        assert other is not None
+        if abs(other[0] - best[0]) <= reach:
+            return []
+        return [lat.shift(best[0], inward)]
+    if best[0] - a[0] <= reach and c[0] - best[0] <= reach:
+        return []
+    p = lat.snap(_estimate(a, best, c, cfg.fine))
+    out = [p, lat.shift(p, -1), lat.shift(p, 1)]
+    if all(sampled(z) for z in out):
+        out = []
+        if best[0] - a[0] > reach:
+            out.append(lat.shift(best[0], -1))
+        if c[0] - best[0] > reach:
+            out.append(lat.shift(best[0], 1))
+    return out
+
+
+def _group_coarse(
+    gp: _GroupProbe,
+    cfg: _Config,
+    lat: _Lattice,
+    hints: list[float | None],
+    tol: float,
+    significant: _Significance,
+) -> None:
+    """The coarse walk: until no window needs either side (see :func:`_needs_side`)."""
+    m = max(1, round(cfg.coarse / cfg.fine))
+    known = [h for h in hints if h is not None]
+    if known:
+        # Cover the estimates and a coarse step beyond them, in one monotone sweep from
+        # the end nearer the stage.
+        n_lead = round((float(np.median(known)) - lat.anchor) / lat.step)
+        unit = m * lat.step
+        lead = lat.at(n_lead)
+        j_lo = round((min(known) - cfg.coarse - lead) / unit)
+        j_hi = round((max(known) + cfg.coarse - lead) / unit)
+        zs = sorted({lat.at(n_lead + j * m) for j in range(j_lo, j_hi + 1)})
+        here = gp.mover.position
+        d = 1
+        if here is not None and abs(here - zs[-1]) < abs(here - zs[0]):
+            zs.reverse()
+            d = -1
+        for z in zs:
+            gp.sample(z)
+    else:
+        gp.sample(cfg.start)
+        # As bracket: head for the longer part of the travel first.
+        d = 1 if cfg.hi - cfg.start >= cfg.start - cfg.lo else -1
+    stuck = {1: False, -1: False}
+
+    def needing(side: int) -> bool:
+        if stuck[side]:
+            return False
+        ext = gp.extent(side)
+        return any(
+            _needs_side(member.curve, side, ext, cfg, hints[i], tol, significant(i))
+            for i, member in enumerate(gp.members)
+        )
+
+    # Each leg's hopping distance starts at the coarse step and grows by 1.25 a step, as
+    # in bracket's walk (in whole fine steps: every sample stays on the lattice).
+    k = m
+    while True:
+        if not needing(d):
+            d, k = -d, m
+            if not needing(d):
+                return
+        ext = gp.extent(d)
+        z = gp.sample(lat.shift(ext, d * k))
+        if (z - ext) * d <= _Z_EPS:  # the stage did not get any further
+            stuck[d] = True
+        k = max(k + 1, round(k * _GROWTH))
+
+
+def _group_fine(gp: _GroupProbe, cfg: _Config, lat: _Lattice, skip: list[bool]) -> None:
+    """Fine rounds: each samples the union of the windows' targets (:func:`_fine_targets`)
+    in one sweep moving in ``approach`` (arriving at the first from the approach side,
+    past it by the backlash distance first when needed), until no window wants more."""
+    for _ in range(_FINE_ROUNDS):
+        targets: dict[float, float] = {}
+        for i, member in enumerate(gp.members):
+            if skip[i]:
+                continue
+            for z in _fine_targets(member.curve, cfg, lat, gp.has):
+                if not gp.has(z):
+                    targets[round(z, 9)] = z
+        if not targets:
+            return
+        zs = sorted(targets.values(), key=lambda z: z * cfg.approach)
+        if gp.grabs >= gp.mover.max_acquisitions:
+            raise _BudgetExhausted  # before a backlash move that no grab would follow
+        pos = gp.mover.position
+        if pos is not None and (zs[0] - pos) * cfg.approach <= _Z_EPS:
+            pre = cfg.clip(zs[0] - cfg.approach * cfg.backlash)
+            if abs(pre - pos) > _Z_EPS and abs(pre - zs[0]) > _Z_EPS:
+                gp.mover.move(pre)
+        for z in zs:
+            gp.sample(z)
+
+
+def _group_outcome(probe: FocusProbe, cfg: _Config, budget: str | None) -> _Outcome:
+    """What the group search concluded for one window (``budget``: the reason when the
+    budget ran out before this window had what it wanted)."""
+    curve = probe.curve
+    if not curve:
+        return _Outcome(cfg.start, budget)
+    best = _best(curve)
+    if budget is not None:
+        return _Outcome(best[0], budget)
+    if _all_equal(probe):
+        return _Outcome(best[0], REASON_FLAT)
+    a, c = _neighbours(curve, best)
+    if a is None or c is None:
+        if (a is None and _at_limit(best[0], -1, cfg)) or (
+            c is None and _at_limit(best[0], 1, cfg)
+        ):
+            return _Outcome(best[0], _limit_reason(best[0], cfg))
+        return _Outcome(best[0])
+    return _Outcome(_estimate(a, best, c, cfg.fine))
+
+
+def _group_core(
+    gp: _GroupProbe, cfg: _Config, hints: list[float | None], tol: float
+) -> list[_Outcome]:
+    lat = _Lattice(cfg.start, cfg.fine, cfg.lo, cfg.hi)
+    significant = _Significance(gp, cfg)
+    skip = [False] * len(gp.members)
+    exhausted = False
+    try:
+        _group_coarse(gp, cfg, lat, hints, tol, significant)
+        # A curve that is not significant after the walk will not be focused, and its
+        # "peak" is wherever the noise put it: no fine samples for it.
+        skip = [not significant(i) for i in range(len(gp.members))]
+        _group_fine(gp, cfg, lat, skip)
+    except _BudgetExhausted:
+        exhausted = True
+    reason = f"{REASON_BUDGET} ({gp.grabs} of {gp.mover.max_acquisitions})"
+    out = []
+    for i, member in enumerate(gp.members):
+        unfinished = exhausted and bool(member.curve)
+        if unfinished:
+            ends = {d: gp.extent(d) for d in (1, -1)}
+            sig = significant(i)
+            unfinished = any(
+                _needs_side(member.curve, d, ends[d], cfg, hints[i], tol, sig) for d in (1, -1)
+            ) or (sig and bool(_fine_targets(member.curve, cfg, lat, gp.has)))
+        out.append(_group_outcome(member, cfg, reason if unfinished or not member.curve else None))
+    return out
+
+
+@dataclass(frozen=True)
+class GroupFocus:
+    """The outcome of one focus search for a group of windows (:func:`autofocus_windows`).
+
+    Attributes
+    ----------
+    results : tuple of FocusResult
+        One per window, in the order of the windows: each judged on its own curve (every
+        frame of the search measured in that window) by the rules of a single search;
+        ``z_mm`` is that window's estimate (the stage is not moved there),
+        ``acquisitions`` every frame of the search, ``travel_mm`` and ``reversals`` the
+        group's, ``search`` ``"group"``, ``params`` the group's with the window's
+        ``window`` and ``hint_mm``.
+    grabs : int
+        Frames grabbed: the cost of the search, shared by every window.
+    z_samples : tuple of float
+        The z of every grab, in order (actual positions).
+    travel_mm : float
+        Total distance moved, backlash moves included.
+    reversals : int
+        Changes of the direction of motion.
+    params : dict
+        The resolved arguments (JSON-ready), with ``windows`` and ``hints_mm``.
+    search : str
+        ``"group"``.
+    """
+
+    results: tuple[FocusResult, ...]
+    grabs: int
+    z_samples: tuple[float, ...]
+    travel_mm: float
+    reversals: int
+    params: dict[str, Any] = field(default_factory=dict)
+    search: str = GROUP_SEARCH
+
+    def relative_sharpness(self, index: int, z_mm: float) -> float:
+        """:func:`relative_sharpness` of window ``index`` at ``z_mm``."""
+        return relative_sharpness(self.results[index], z_mm)
+
+    def clusters(self, *, min_relative: float = 0.9) -> list[tuple[float, list[int]]]:
+        """:func:`group_by_focus` of the results."""
+        return group_by_focus(self.results, min_relative=min_relative)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready data."""
+        return {
+            "search": self.search,
+            "grabs": int(self.grabs),
+            "z_samples": [float(z) for z in self.z_samples],
+            "travel_mm": float(self.travel_mm),
+            "reversals": int(self.reversals),
+            "params": _json_ready(self.params),
+            "results": [r.to_dict() for r in self.results],
+        }
+
+
+def autofocus_windows(
+    source: Any,
+    camera: Camera | None = None,
+    /,
+    *,
+    windows: Sequence[Window],
+    start_mm: float | None = None,
+    hints_mm: Sequence[float | None] | None = None,
+    coarse_step_mm: float = 0.5,
+    fine_step_mm: float = 0.1,
+    travel_mm: tuple[float, float] | None = None,
+    max_acquisitions: int = 40,
+    approach: int = 1,
+    backlash_mm: float | None = None,
+    measure: str | MeasureFn = DEFAULT_MEASURE,
+    min_confidence: float = 0.1,
+    min_snr: float = DEFAULT_MIN_SNR,
+    hint_tolerance_mm: float | None = None,
+) -> GroupFocus:
+    """One focus search for many windows: every frame grabbed is measured in each.
+
+    The camera sees the whole field and the lights are global, so one grab at one z
+    serves every window whose part is in focus there: for k parts of about one height a
+    group search costs about what one search costs, where k searches cost k times it.
+
+    The search samples a lattice of z, ``start + n * fine_step`` (and the travel limits),
+    so that every sample is shared by the windows that want it:
+
+    1. **Coarse walk.** With height estimates (``hints_mm``), first one monotone sweep
+       over the estimates and a coarse step beyond them (at the lattice multiple
+       nearest the coarse step), from the end nearer the stage; without, the start,
+       then toward the longer part of the travel. The walk goes on in its direction
+       while some window needs that side, and turns when none does, until no window
+       needs either. A window needs a side until its curve fell by 20 % (the rule of
+       :func:`bracket`'s walk) beyond its best point on that side and the curve is
+       *significant* (it rises ``min_snr`` times the spread of the measure on its least
+       sharp frame: far from focus a small window varies by 10 % on noise alone, and a
+       20 % "fall" on both sides of a noisy point would stop the walk in the tails), or
+       the walk is at the travel limit there. A window with an estimate whose curve is
+       not significant stops needing a side once the walk is ``hint_tolerance_mm``
+       past its estimate (a window without texture would otherwise drag its group to
+       both limits). Each leg's step starts at the coarse step and grows by 1.25 a
+       step, as in :func:`bracket`, in whole fine steps.
+    2. **Fine rounds**: for each window, its peak estimate from its best point and that
+       point's measured neighbours (the V apex in ``1 / F`` across a wide bracket, the
+       Gaussian vertex across a narrow one, as :func:`bracket` refines), the lattice
+       position nearest it and that position's two neighbours; the union over the
+       windows, deduplicated, visited in one sweep moving in ``approach`` (past the first
+       by the backlash distance when the stage is on the wrong side). Repeated (at most
+       4 rounds) while a window's best point lacks a measured neighbour within one fine
+       step on a side (its maximum is at the edge of its fine samples). A best point at
+       a travel limit wants its inward fine neighbour (a lower value there makes it a
+       "peak at travel limit"). Windows whose curve is not significant get no fine
+       samples: they will not be focused, and their "peak" is wherever noise put it.
+    3. **Estimate** per window: the Gaussian vertex through its best point and its
+       neighbours, a fine step apart, as :func:`bracket` estimates.
+
+    Every window's result is then judged exactly as a single search's (confidence,
+    ``min_snr``, bracketed at the fine step, the reasons ``REASON_*``); a window that
+    still needed samples when the budget ran out is "acquisition budget exhausted"
+    (with the best z seen), the others keep their results. The stage is left at the
+    last sample; the caller moves it where it needs (e.g. to a cluster's z of
+    :func:`group_by_focus`, with its backlash approach).
+
+    What ``bench/autofocus.py`` measured (64 x 64 windows of 1/f texture side by side,
+    the scene and steps of :func:`bracket`'s figures, 2 % noise, starts anywhere in the
+    travel): see the README; in short, k windows within half a DOF of one height cost
+    about one bracket search (8 windows: 0.14 of the grabs of 8 brackets), each window
+    within 0.1 fine step of its focus at the 95th percentile.
+
+    Parameters
+    ----------
+    source, camera
+        As for :func:`bracket`: a stage and a camera, one object with both, or a
+        function z (mm) -> image (then ``travel_mm`` is required).
+    windows : sequence of (x, y, w, h)
+        The windows (at least one), each measured on its own.
+    start_mm : float, optional
+        The lattice's anchor and, without estimates, the first sample; default the
+        stage's z, else the middle of the travel.
+    hints_mm : sequence of (float or None), optional
+        One height estimate per window (e.g. from a backlight sweep), None where unknown;
+        clipped into the travel.
+    coarse_step_mm, fine_step_mm, travel_mm, backlash_mm, measure, min_confidence, min_snr
+        As for :func:`bracket`.
+    max_acquisitions : int
+        The budget of grabs for the whole group (>= 3).
+    approach : {+1, -1}
+        The fine samples are taken moving in this direction.
+    hint_tolerance_mm : float, optional
+        How far past its estimate the walk goes for a window whose curve is not
+        significant; default two coarse steps.
+
+    Returns
+    -------
+    GroupFocus
+
+    Examples
+    --------
+    Three patches of a seeded texture, in focus at 1.0, 1.05 and 1.8 mm:
+
+    >>> import cv2, numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> texture = cv2.GaussianBlur(rng.uniform(0, 255, (64, 192)).astype(np.float32), (0, 0), 1)
+    >>> peaks = (1.0, 1.05, 1.8)
+    >>> def image_at(z_mm):
+    ...     return np.hstack([
+    ...         cv2.GaussianBlur(texture[:, 64 * i : 64 * i + 64], (0, 0), 0.5 + 2 * abs(z_mm - z0))
+    ...         for i, z0 in enumerate(peaks)])
+    >>> g = autofocus_windows(image_at, windows=[(0, 0, 64, 64), (64, 0, 64, 64),
+    ...     (128, 0, 64, 64)], start_mm=-1.0, travel_mm=(-3.0, 3.0))
+    >>> [(r.focused, round(r.z_mm, 2)) for r in g.results]
+    [(True, 1.0), (True, 1.05), (True, 1.8)]
+    >>> g.grabs <= 16  # three single searches: about 30
+    True
+    >>> [(round(z, 2), members) for z, members in g.clusters(min_relative=0.9)]
+    [(1.02, [0, 1]), (1.8, [2])]
+    """
+    kwargs = dict(locals())
+    for key in ("source", "camera", "windows", "hints_mm", "hint_tolerance_mm"):
+        del kwargs[key]
+    mover, cfg, params = _configure(GROUP_SEARCH, source, camera, window=None, **kwargs)
+    if isinstance(windows, str | bytes) or not isinstance(windows, Sequence) or not windows:
+        raise ValueError(
+            f"windows: expected a non-empty sequence of (x, y, w, h) (got {windows!r})"
+        )
+    wins = [_check_window(f"windows[{i}]", w) for i, w in enumerate(windows)]
+    if hints_mm is None:
+        hints: list[float | None] = [None] * len(wins)
+    else:
+        if isinstance(hints_mm, str | bytes) or not isinstance(hints_mm, Sequence):
+            raise ValueError(f"hints_mm: expected a sequence of numbers or None (got {hints_mm!r})")
+        if len(hints_mm) != len(wins):
+            raise ValueError(
+                f"hints_mm: expected one per window ({len(wins)}), got {len(hints_mm)}"
+            )
+        hints = [
+            None if h is None else cfg.clip(_number(f"hints_mm[{i}]", h))
+            for i, h in enumerate(hints_mm)
+        ]
+    if hint_tolerance_mm is None:
+        tol = 2 * cfg.coarse
+    else:
+        tol = _number("hint_tolerance_mm", hint_tolerance_mm)
+        if tol < 0:
+            raise ValueError(f"hint_tolerance_mm: must be >= 0 (got {hint_tolerance_mm!r})")
+    del params["window"]
+    params.update(windows=[list(w) for w in wins], hints_mm=list(hints), hint_tolerance_mm=tol)
+    members = [
+        FocusProbe(
+            mover.stage,
+            mover.camera,
+            image_at=mover.image_at,
+            travel_mm=mover.travel,
+            measure=measure,
+            window=w,
+            max_acquisitions=mover.max_acquisitions,
+        )
+        for w in wins
+    ]
+    gp = _GroupProbe(mover, members)
+    outcomes = _group_core(gp, cfg, hints, tol)
+    shared = {k: v for k, v in params.items() if k not in ("windows", "hints_mm")}
+    results = tuple(
+        _finish(
+            GROUP_SEARCH,
+            member,
+            mover,
+            cfg,
+            {**shared, "window": list(w), "hint_mm": h},
+            outcome,
+            outcome.z,
+        )
+        for member, w, h, outcome in zip(members, wins, hints, outcomes, strict=True)
+    )
+    return GroupFocus(
+        results=results,
+        grabs=gp.grabs,
+        z_samples=tuple(gp.z_samples),
+        travel_mm=mover.travel_mm,
+        reversals=mover.reversals,
+        params=params,
+    )
+
+
+# ------------------------------------------------------------ relative sharpness
+
+
+@dataclass(frozen=True)
+class _PeakModel:
+    """A window's focus curve as :func:`relative_sharpness` reads it."""
+
+    zs: np.ndarray  # sorted z of the curve (one value per z, the largest)
+    fs: np.ndarray
+    z_peak: float
+    f_peak: float
+    #: Where the vertex model applies: [a, c], the best point's measured neighbours.
+    span: tuple[float, float] | None
+    #: The three points the vertex model goes through, and whether it is in log F.
+    triple: tuple[_Point, _Point, _Point] | None
+    log: bool
+    #: The vertex model's value at its vertex (log F when ``log``).
+    y_peak: float = 0.0
+
+    def relative(self, z: float) -> float:
+        if z < self.zs[0] - _Z_EPS or z > self.zs[-1] + _Z_EPS:
+            return 0.0
+        if self.span is not None and self.triple is not None and self.span[0] <= z <= self.span[1]:
+            y = _lagrange(self.triple, z, self.log)
+            # In log F the ratio is exp(y - y_peak): exactly 1 at the vertex.
+            rel = math.exp(y - self.y_peak) if self.log else y / self.y_peak
+        else:
+            rel = float(np.interp(z, self.zs, self.fs)) / self.f_peak
+        return min(1.0, max(0.0, rel))
+
+
+def _lagrange(triple: tuple[_Point, _Point, _Point], z: float, log: bool) -> float:
+    """The parabola through the triple (in log F when ``log``) at ``z``."""
+    (za, fa), (zb, fb), (zc, fc) = triple
+    ya, yb, yc = (math.log(f) for f in (fa, fb, fc)) if log else (fa, fb, fc)
+    return (
+        ya * (z - zb) * (z - zc) / ((za - zb) * (za - zc))
+        + yb * (z - za) * (z - zc) / ((zb - za) * (zb - zc))
+        + yc * (z - za) * (z - zb) / ((zc - za) * (zc - zb))
+    )
+
+
+def _peak_model(curve: Sequence[tuple[float, float]]) -> _PeakModel | None:
+    """The model of a curve, or None when it is empty or its best value is not > 0."""
+    if not curve:
+        return None
+    pts = [(float(z), float(v)) for z, v in curve]
+    best = _best(pts)
+    if not best[1] > 0:
+        return None
+    merged: dict[float, float] = {}
+    for z, v in pts:
+        merged[z] = max(v, merged.get(z, -math.inf))
+    zs = np.array(sorted(merged), dtype=float)
+    fs = np.array([merged[z] for z in zs], dtype=float)
+    a, c = _neighbours(pts, best)
+    if a is None or c is None:
+        return _PeakModel(zs, fs, best[0], best[1], None, None, False)
+    # The same vertex as _log_parabolic_peak (the estimate of bracket and of the group
+    # search), so that the model's peak is the result's z_mm.
+    log = min(a[1], best[1], c[1]) > 0
+    ya, yb, yc = (math.log(p[1]) for p in (a, best, c)) if log else (a[1], best[1], c[1])
+    chord = ya + (yc - ya) * (best[0] - a[0]) / (c[0] - a[0])
+    if not yb > chord:
+        return _PeakModel(zs, fs, best[0], best[1], None, None, False)
+    triple = (a, best, c)
+    z_peak = parabolic_peak(a[0], ya, best[0], yb, c[0], yc)
+    y_peak = _lagrange(triple, z_peak, log)
+    f_peak = math.exp(y_peak) if log else y_peak
+    return _PeakModel(zs, fs, z_peak, f_peak, (a[0], c[0]), triple, log, y_peak)
+
+
+def relative_sharpness(result: FocusResult, z_mm: float) -> float:
+    """The window's focus measure at ``z_mm`` relative to its peak, in [0, 1].
+
+    Read from the result's curve: between the best measured point's two neighbours, the
+    parabola through the three in log F (the Gaussian whose vertex is the peak estimate
+    of :func:`bracket` and :func:`autofocus_windows`; in F when a value is not
+    positive); elsewhere, linear interpolation between the measured points; outside the
+    measured range 0 (nothing is known there). The peak is that Gaussian's vertex and
+    its value (the best measured point and its value when the three do not make a
+    maximum), so the sharpness is 1.0 exactly at ``result.z_mm`` for a group or bracket
+    result and falls away from it on both sides. 0.0 for a curve whose best value is not
+    positive. It tells how much of its focus a window keeps when another z is chosen.
+    """
+    z = _number("z_mm", z_mm)
+    model = _peak_model(result.curve)
+    return 0.0 if model is None else model.relative(z)
+
+
+def _crossing(model: _PeakModel, inside: float, outside: float, level: float) -> float:
+    """Bisect a monotone piece between ``inside`` (relative >= level) and ``outside``
+    (below it): the innermost z found with relative >= level, to 1e-9 mm."""
+    for _ in range(200):
+        if abs(outside - inside) <= 1e-9:
+            break
+        mid = 0.5 * (inside + outside)
+        if model.relative(mid) >= level:
+            inside = mid
+        else:
+            outside = mid
+    return inside
+
+
+def _interval(model: _PeakModel, level: float) -> tuple[float, float]:
+    ends = []
+    for d in (-1, 1):
+        breaks = [float(z) for z in model.zs if (z - model.z_peak) * d > _Z_EPS]
+        breaks.sort(key=lambda z: z * d)
+        inside = model.z_peak
+        for z in breaks:
+            if model.relative(z) < level:
+                inside = _crossing(model, inside, z, level)
+                break
+            inside = z
+        ends.append(inside)
+    return ends[0], ends[1]
+
+
+def sharpness_interval(result: FocusResult, min_relative: float = 0.9) -> tuple[float, float]:
+    """The z range around the window's peak where :func:`relative_sharpness` stays at
+    least ``min_relative``: ``(low, high)``, the connected part that holds the peak.
+
+    Each piece of the curve's model is monotone on each side of the peak (the Gaussian
+    within its span, straight lines between measured points), so the range is found by
+    walking outward from the peak to the first measured point below ``min_relative``
+    and bisecting that piece; its ends are inside (the sharpness there is at least
+    ``min_relative``). It ends at the last measured point when the curve stays above.
+    ``(z_mm, z_mm)`` for a curve whose best value is not positive.
+    """
+    level = _check_relative(min_relative)
+    model = _peak_model(result.curve)
+    if model is None:
+        return (result.z_mm, result.z_mm)
+    return _interval(model, level)
+
+
+def _check_relative(min_relative: float) -> float:
+    level = _number("min_relative", min_relative)
+    if not 0.0 < level <= 1.0:
+        raise ValueError(f"min_relative: must be in (0, 1] (got {min_relative!r})")
+    return level
+
+
+def _max_min_z(models: list[_PeakModel], lo: float, hi: float) -> float:
+    """The z in ``[lo, hi]`` that maximises the least relative sharpness of the models:
+    the best of a grid, the ends and the peaks inside, refined by a golden-section
+    search in the grid cells next to it (the least of unimodal functions is unimodal,
+    and within one cell it is close enough to it)."""
+    if hi - lo <= 1e-9:
+        return 0.5 * (lo + hi)
+
+    def worst(z: float) -> float:
+        return min(m.relative(z) for m in models)
+
+    grid = list(np.linspace(lo, hi, 65))
+    # The peaks first: on a tie (a cluster of one) the peak itself is kept.
+    cands = [*(m.z_peak for m in models if lo <= m.z_peak <= hi), *grid]
+    best = max(cands, key=worst)
+    cell = (hi - lo) / 64
+    a, b = max(lo, best - cell), min(hi, best + cell)
+    ratio = (math.sqrt(5) - 1) / 2
+    x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
+    f1, f2 = worst(x1), worst(x2)
+    for _ in range(60):
+        if f1 < f2:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + ratio * (b - a)
+            f2 = worst(x2)
+        else:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - ratio * (b - a)
+            f1 = worst(x1)
+    refined = x1 if f1 >= f2 else x2
+    return refined if worst(refined) > worst(best) else best
+
+
+def group_by_focus(
+    results: Sequence[FocusResult], *, min_relative: float = 0.9
+) -> list[tuple[float, list[int]]]:
+    """Cluster the windows so that one z serves each cluster.
+
+    Every member of a cluster keeps at least ``min_relative`` of its peak sharpness at
+    the cluster's z (:func:`relative_sharpness`); there are as few clusters as possible;
+    each cluster's z maximises its least member's relative sharpness. A window not
+    focused (or whose curve has no positive peak) is a cluster of its own at its own
+    ``z_mm``.
+
+    Returns
+    -------
+    list of (z_mm, [indices])
+        The clusters sorted by z; indices into ``results``, ascending.
+
+    Notes
+    -----
+    Window i can share a z exactly inside its interval ``I_i``
+    (:func:`sharpness_interval`), so a cluster is a set of intervals with a common point.
+    Greedy: take the interval with the smallest right end ``r``, put every remaining
+    interval that starts at or before ``r`` into its cluster (they all contain ``r``:
+    none ends before it), repeat. It is minimal: the first interval of each cluster lies
+    entirely right of the previous cluster's ``r``, so those first intervals are
+    pairwise disjoint, and no z serves two disjoint intervals: any clustering needs at
+    least that many clusters. The z of a cluster is then chosen inside the intersection
+    of its members' intervals (where every member is at least ``min_relative``) to
+    maximise the least member's sharpness.
+    """
+    level = _check_relative(min_relative)
+    models: dict[int, _PeakModel] = {}
+    spans: dict[int, tuple[float, float]] = {}
+    clusters: list[tuple[float, list[int]]] = []
+    for i, r in enumerate(results):
+        model = _peak_model(r.curve) if r.focused else None
+        if model is None:
+            clusters.append((float(r.z_mm), [i]))
+            continue
+        models[i] = model
+        spans[i] = _interval(model, level)
+    remaining = sorted(spans, key=lambda i: (spans[i][1], spans[i][0], i))
+    while remaining:
+        stab = spans[remaining[0]][1]
+        members = [i for i in remaining if spans[i][0] <= stab]
+        remaining = [i for i in remaining if spans[i][0] > stab]
+        lo = max(spans[i][0] for i in members)
+        hi = min(spans[i][1] for i in members)
+        z = _max_min_z([models[i] for i in members], lo, hi)
+        clusters.append((float(z), sorted(members)))
+    clusters.sort(key=lambda c: (c[0], c[1][0]))
+    return clusters
