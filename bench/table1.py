@@ -68,7 +68,9 @@ def main() -> None:
     ):
         station = open_simulated(SCENE)
         report = new_report(recipes, Source(kind="simulate", path=str(SCENE)))
-        inspect_into(report, Procedure(station, with_criterion(recipes, region, verify)))
+        inspect_into(
+            report, Procedure(station, with_criterion(recipes, region, verify), plan="chip")
+        )
         for chip in report.chips:
             if chip.family and chip.illumination:
                 results.setdefault(chip.family, {})[label] = layers(chip.illumination.chosen)

@@ -365,17 +365,25 @@ def test_the_projector_does_not_reach_the_illumination_frames() -> None:
 @pytest.fixture
 def wired(monkeypatch: pytest.MonkeyPatch) -> list[focusing.FocusOutcome]:
     """Every outcome of the procedure's focus step, which calls
-    ``flexinspect.focusing.focus_window`` for each window (``region: top`` on
-    ``plain_top_window``): a spy that records them."""
+    ``flexinspect.focusing.focus_window`` for a window alone and ``focus_group`` for a
+    group of windows (``region: top`` on ``plain_top_window``): spies that record
+    them."""
     outcomes: list[focusing.FocusOutcome] = []
     real = focusing.focus_window
+    real_group = focusing.focus_group
 
     def spy(*args: Any, **kwargs: Any) -> focusing.FocusOutcome:
         out = real(*args, **kwargs)
         outcomes.append(out)
         return out
 
+    def spy_group(*args: Any, **kwargs: Any) -> list[focusing.FocusOutcome]:
+        out = real_group(*args, **kwargs)
+        outcomes.extend(out)
+        return out
+
     monkeypatch.setattr(focusing, "focus_window", spy)
+    monkeypatch.setattr(focusing, "focus_group", spy_group)
     return outcomes
 
 

@@ -177,7 +177,10 @@ def test_record_over_modbus_then_replay_reproduces_the_report(tmp_path: Path) ->
         )
     assert rec.exit_code == 1, rec.stderr  # one part of the scene is good, three fail
     live = Report.model_validate_json((stack / "report.json").read_text())
-    assert all(c.round_trips and c.round_trips > c.acquisitions for c in live.chips)
+    assert all(c.round_trips is not None for c in live.chips)
+    # every grab of the run asked the device for the state and z it was taken at
+    assert live.round_trips is not None and live.grabs is not None
+    assert live.round_trips > 3 * live.grabs
     out = tmp_path / "replay.json"
     rep = CliRunner().invoke(main, ["run", *recipes, "--replay", str(stack), "--out", str(out)])
     assert rep.exit_code == 1, rep.stderr

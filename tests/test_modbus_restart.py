@@ -180,7 +180,7 @@ def test_a_restart_mid_run_exits_3_with_the_report_and_lights_off(
     scene = FIXTURES / "scenes" / "inspect-defects.yaml"
     config, _ = load_station(_station_file(tmp_path, 1502, scene))
     out = tmp_path / "report.json"
-    faults = Faults(restart_at_request=200, restart_drops_connections=drops)
+    faults = Faults(restart_at_request=100, restart_drops_connections=drops)  # mid-run
     with running_server(config, config_dir=tmp_path, speed_mm_s=500.0, faults=faults) as srv:
         station_file = _station_file(tmp_path, srv.port, scene)
         result = CliRunner().invoke(

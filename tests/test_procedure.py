@@ -226,7 +226,7 @@ def test_a_fault_mid_run_keeps_the_chips_already_inspected(
     assert data["error"]
 
 
-@pytest.mark.parametrize("fail_at", [2, 8, 20, 30])
+@pytest.mark.parametrize("fail_at", [2, 6, 12, 17])  # of 18: sweep, focus, light
 def test_a_fault_in_a_tray_run_keeps_every_part(tmp_path: Path, fail_at: int) -> None:
     """With the tray plan a chip is done only after its group's shared steps: a fault
     anywhere keeps every part segmented so far, the done ones judged, the rest error

@@ -68,7 +68,7 @@ def test_the_stack_keeps_every_grab_with_its_state_and_z(recorded: tuple[Path, R
 def test_basis_frames_let_replay_compose_other_states(recorded: tuple[Path, Report]) -> None:
     stack_dir, live = recorded
     stack = open_stack(stack_dir)
-    z = live.chips[0].focus.z_mm  # type: ignore[union-attr]
+    z = live.chips[0].focus.served_z_mm  # type: ignore[union-attr]  # where it was lit
     half = LightState(leds=(50, 50, 0), diffusers=(0, 30, 0))
     assert stack.lookup(half, z) is None  # never grabbed ...
     image = stack.render(half, z)  # ... but composed from the basis
@@ -111,8 +111,8 @@ def test_a_replay_counts_how_each_chip_was_answered(
     assert replay.warnings == []
     for chip in replay.chips:
         assert chip.replay is not None
-        # the same moves as the recording: every grab answered by its own frame
-        assert chip.replay.exact > 0
+        # the same moves as the recording: every grab answered by its own frame (a chip
+        # of a light group may grab nothing of its own: its group's frames served it)
         assert chip.replay == ReplayReport(exact=chip.replay.exact)
     assert replay.grabs == recorded[1].grabs  # the run asked for what was recorded
 

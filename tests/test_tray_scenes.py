@@ -69,9 +69,10 @@ def test_a_tray_is_a_valid_scene_with_parts_at_the_edges(rows: int, cols: int, s
         )
     lo, hi = GEN.EDGE_MARGIN_MM
     # every part of an outer cell ends 0.4 .. 1.0 mm from the border; none touches it
-    outer = [g for g in gaps if g <= hi + 1e-6]
+    # (the scene file gives positions to 0.001 mm: a gap may miss its range by 0.0005)
+    outer = [g for g in gaps if g <= hi + 1e-3]
     assert len(outer) == 2 * rows + 2 * cols - 4
-    assert min(gaps) >= lo - 1e-6
+    assert min(gaps) >= lo - 1e-3
     assert GEN.tray_yaml(rows, cols, seed, "t") == text  # seeded
 
 
