@@ -10,8 +10,9 @@ The counters are those of a cost model (:data:`COST_MODEL`, :func:`station_cost_
 what a plan of grabs, light states and moves would cost on a real station, whatever
 the backend it ran on (the simulator answers in milliseconds what a camera answers in
 tens of them, and moves no stage at all). A light change is split into what changed on
-the station: LED (and backlight, projector) intensities, which switch in microseconds,
-and diffusers, which move or settle; a move's cost grows with its distance.
+the station: LED (and backlight, projector) intensities, which switch fast, and
+diffusers, which move or settle (ten times as long on the model); a move's cost grows
+with its distance.
 """
 
 from __future__ import annotations
@@ -90,8 +91,9 @@ class CostModel:
 
 
 #: The issue's model of a real station: a grab 40 ms, an LED change 5 ms, a diffuser
-#: change 50 ms, a move 20 ms plus 10 ms per mm. The simulated station costs none of
-#: this, a replay even less; a plan is compared across backends on this model.
+#: change 50 ms, a move 20 ms plus 10 ms per mm. The simulated and the replayed station
+#: answer in far less (and move nothing), so plans are compared on this model, whatever
+#: the backend they ran on.
 COST_MODEL = CostModel()
 
 
