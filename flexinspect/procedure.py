@@ -488,9 +488,7 @@ class Procedure:
             )
             return None, result
         if match.recipe is None:
-            result.conclude(
-                [Finding(check="recipe_match", severity="error", message=match.reason)]
-            )
+            result.conclude([Finding(check="recipe_match", severity="error", message=match.reason)])
             return None, result
         recipe = match.recipe.recipe
         geometry = lead_geometry(recipe)

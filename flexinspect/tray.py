@@ -98,14 +98,14 @@ class Sweep:
 
     def curve(self, window: Window) -> list[float]:
         """The outline sharpness of ``window`` in every frame (in the order grabbed)."""
-        key = tuple(int(v) for v in window)
-        assert len(key) == 4
-        cached = self._curves.get(key)  # type: ignore[call-overload]
+        x, y, w, h = (int(v) for v in window)
+        key = (x, y, w, h)
+        cached = self._curves.get(key)
         if cached is None or len(cached) < len(self.frames):
             start = 0 if cached is None else len(cached)
             values = list(cached or [])
-            values += [outline_sharpness(f.image, key) for f in self.frames[start:]]  # type: ignore[arg-type]
-            self._curves[key] = values  # type: ignore[index]
+            values += [outline_sharpness(f.image, key) for f in self.frames[start:]]
+            self._curves[key] = values
             cached = values
         return cached
 
@@ -215,7 +215,7 @@ def backlight_sweep(
         if not choices:
             choices = None
     if max_frames is None:
-        max_frames = int(math.floor((hi - lo) / step_mm)) + 3
+        max_frames = math.floor((hi - lo) / step_mm) + 3
     frames: list[SweepFrame] = []
 
     def take(z: float) -> None:
@@ -357,9 +357,7 @@ class FrameCache:
     :attr:`grabs` is what was really grabbed.
     """
 
-    def __init__(
-        self, apply: Callable[[LightState], None], grab: Callable[[], np.ndarray]
-    ) -> None:
+    def __init__(self, apply: Callable[[LightState], None], grab: Callable[[], np.ndarray]) -> None:
         self._apply = apply
         self._grab = grab
         self._frames: dict[LightState, np.ndarray] = {}

@@ -22,7 +22,7 @@ from flexinspect.errors import HardwareError, InputError, Interrupted, exit_code
 from flexinspect.job import describe_stop, run_job, stop_signals_raise
 from flexinspect.lightstate import LightState
 from flexinspect.procedure import Procedure
-from flexinspect.report import Report, Source
+from flexinspect.report import Source
 from flexinspect.station import open as stations
 from flexinspect.station.base import Station
 from tests.conftest import FIXTURES, ROOT

@@ -3,6 +3,8 @@ height clusters and the frame cache (flexinspect.tray)."""
 
 from __future__ import annotations
 
+import itertools
+
 import cv2
 import numpy as np
 import pytest
@@ -159,7 +161,7 @@ def test_cluster_heights_partition(heights: list[float | None], gap: float) -> N
     assert flat == list(range(len(heights)))
     for g in groups:
         known = sorted(h for i in g if (h := heights[i]) is not None)
-        assert all(b - a <= gap for a, b in zip(known, known[1:], strict=False))
+        assert all(b - a <= gap for a, b in itertools.pairwise(known))
 
 
 def test_frame_cache_grabs_each_state_once() -> None:

@@ -428,7 +428,7 @@ def _defocus(
             if sigma >= _MIN_SIGMA_PX:
                 part = cv2.GaussianBlur(
                     part, (0, 0), sigma, dst=part, borderType=cv2.BORDER_REFLECT
-                )
+                ).astype(np.float32, copy=False)  # (float32 in, float32 out: no copy)
                 if part.ndim != images.ndim:  # cv2 drops a single channel
                     part = part.reshape(shape)
             if out is None and whole:

@@ -221,8 +221,9 @@ class Station:
     a station that talks to a controller, reads the requests sent so far; ``truth`` is
     the ground truth of a simulated scene or a stack that carries one (recordings keep
     it; the procedure never reads it); ``z_values``, on a station that can answer a
-    light state only at some z (a replay), lists them. ``meta`` holds what a backend tells people (its
-    kind, endpoint, link): diagnostics that no step of the pipeline reads.
+    light state only at some z (a replay), lists them. ``meta`` holds what a backend
+    tells people (its kind, endpoint, link): diagnostics that no step of the pipeline
+    reads.
     """
 
     lights: Lights
