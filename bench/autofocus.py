@@ -592,7 +592,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in searches:
                 if name not in ("hill_climb", "scan"):
                     goals(table, name, blur)
-    group_section(trials=max(20, trials // 2), seed=args.seed, model=blurs[0], measure=args.measure)
+    group_section(trials=max(20, trials // 4), seed=args.seed, model=blurs[0], measure=args.measure)
     print(f"\ntotal runtime {time.perf_counter() - t_start:.1f} s")
     return 0
 

@@ -1423,8 +1423,9 @@ class _GroupProbe:
         self.grabs = 0
         self.z_samples: list[float] = []
         self._cache: dict[float, float] = {}
-        #: Each window's least sharp frame so far (cropped), for :class:`_Significance`.
-        self.low: list[np.ndarray | None] = [None] * len(members)
+        #: The mean grey level and the shape of each window's least sharp frame so far,
+        #: for :class:`_WalkSignificance`.
+        self.low: list[tuple[float, tuple[int, int]] | None] = [None] * len(members)
 
     def has(self, z_mm: float) -> bool:
         return round(float(z_mm), 9) in self._cache
@@ -1442,12 +1443,8 @@ class _GroupProbe:
         for i, member in enumerate(self.members):
             _, value = member.record(z, image)
             if self.low[i] is None or value < min(v for _, v in member.curve[:-1]):
-                crop = (
-                    np.asarray(image)
-                    if member.window is None
-                    else crop_window(image, member.window)
-                )
-                self.low[i] = np.array(crop, dtype=np.float32)
+                crop = np.asarray(crop_window(np.asarray(image), member.window))
+                self.low[i] = (float(crop.mean()), (int(crop.shape[0]), int(crop.shape[1])))
         self.grabs += 1
         self.z_samples.append(z)
         self._cache[key] = z
@@ -1468,25 +1465,46 @@ def _varies(curve: list[_Point]) -> bool:
     return max(values) * (1 - _SIGNIFICANT) > min(values)
 
 
-class _Significance:
+class _WalkSignificance:
     """Whether each window's curve has shown a peak rather than the noise of the far
     tails: it changed by more than ``_SIGNIFICANT`` (the rule of :func:`bracket`'s walk)
-    *and* it rises at least ``min_snr`` times the spread of the measure on its least
-    sharp frame (that frame plus noise of the window's own sigma, 16 seeded draws; not
-    tested for a measure of the caller's, whose response to noise is not known).
+    *and* it rises at least ``min_snr`` times the spread of the measure on noise alone
+    (16 seeded frames of Gaussian noise of the window's sigma about its least sharp
+    frame's mean, of the window's size; not tested for a measure of the caller's, whose
+    response to noise is not known).
 
     Far from focus a window of 64 x 64 pixels varies by 10 % from frame to frame on
     noise alone, so a 20 % "fall" on both sides of a noisy point happens there, and the
-    walk would stop on it; this test tells that from a peak. It is measured on the least
-    sharp frame, not on the best one as :func:`focus_significance` is: on a frame with
-    texture the measure's spread grows with the texture (signal-times-noise terms), so
-    a coarse sample on the shoulder of a real peak would not pass the final test yet,
-    while it stands far above the spread of the tails. Memoised per curve length."""
+    walk would stop on it; this test tells that from a peak. It is not
+    :func:`focus_significance` (noise added again to the best frame): on a frame with
+    texture the measure's spread grows with the texture (signal-times-noise terms), and
+    on a frame of noise, noise added again doubles its variance, so that spread would
+    call a coarse sample on the shoulder of a real peak insignificant, while it stands
+    far above the frame-to-frame spread of the tails, which noise alone sets. Memoised
+    per curve length."""
 
     def __init__(self, gp: _GroupProbe, cfg: _Config) -> None:
         self.gp = gp
         self.cfg = cfg
         self._memo: dict[int, tuple[int, bool]] = {}
+        self._spreads: dict[tuple[int, float, float], float] = {}
+
+    def spread(self, i: int) -> float | None:
+        """The spread of window i's measure on noise alone (None when not known)."""
+        probe = self.gp.members[i]
+        low = self.gp.low[i]
+        if not probe.named_measure or probe.noise_sigma is None or low is None:
+            return None
+        sigma = max(probe.noise_sigma, QUANTISATION_SIGMA)
+        key = (i, sigma, low[0])
+        if key not in self._spreads:
+            rng = np.random.default_rng(0)
+            draws = [
+                float(probe._measure(low[0] + sigma * rng.standard_normal(low[1])))
+                for _ in range(_NOISE_FRAMES)
+            ]
+            self._spreads[key] = float(np.std(draws, ddof=1))
+        return self._spreads[key]
 
     def __call__(self, i: int) -> bool:
         probe = self.gp.members[i]
@@ -1495,20 +1513,10 @@ class _Significance:
         if hit is not None and hit[0] == n:
             return hit[1]
         ok = _varies(probe.curve)
-        low = self.gp.low[i]
-        if ok and probe.named_measure and probe.noise_sigma is not None and low is not None:
-            sigma = max(probe.noise_sigma, QUANTISATION_SIGMA)
-            rng = np.random.default_rng(0)
-            draws = [
-                float(
-                    probe._measure(low + sigma * rng.standard_normal(low.shape).astype(np.float32))
-                )
-                for _ in range(_NOISE_FRAMES)
-            ]
-            spread = float(np.std(draws, ddof=1))
+        spread = self.spread(i) if ok else None
+        if spread is not None and math.isfinite(spread) and spread > 0:
             values = [v for _, v in probe.curve]
-            if math.isfinite(spread) and spread > 0:
-                ok = (max(values) - min(values)) / spread >= self.cfg.min_snr
+            ok = (max(values) - min(values)) / spread >= self.cfg.min_snr
         self._memo[i] = (n, ok)
         return ok
 
@@ -1529,7 +1537,7 @@ def _needs_side(
 ) -> bool:
     """Whether the coarse walk must go on toward ``d`` for this window. Not when the walk
     is at the travel limit there; not when the window's curve is significant (see
-    :class:`_Significance`) and fell by ``_SIGNIFICANT`` beyond its best point on that
+    :class:`_WalkSignificance`) and fell by ``_SIGNIFICANT`` beyond its best point on that
     side (the rule of :func:`bracket`'s walk); not when the window has a height estimate,
     its curve is not significant and the walk is ``tol`` past the estimate (a window
     without texture gives up there instead of dragging its group to both limits)."""
@@ -1595,7 +1603,7 @@ def _group_coarse(
     lat: _Lattice,
     hints: list[float | None],
     tol: float,
-    significant: _Significance,
+    significant: _WalkSignificance,
 ) -> None:
     """The coarse walk: until no window needs either side (see :func:`_needs_side`)."""
     m = max(1, round(cfg.coarse / cfg.fine))
@@ -1697,7 +1705,7 @@ def _group_core(
     gp: _GroupProbe, cfg: _Config, hints: list[float | None], tol: float
 ) -> list[_Outcome]:
     lat = _Lattice(cfg.start, cfg.fine, cfg.lo, cfg.hi)
-    significant = _Significance(gp, cfg)
+    significant = _WalkSignificance(gp, cfg)
     skip = [False] * len(gp.members)
     exhausted = False
     try:
