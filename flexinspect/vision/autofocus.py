@@ -1851,10 +1851,15 @@ def autofocus_windows(
     :func:`group_by_focus`, with its backlash approach).
 
     What ``bench/autofocus.py`` measured (64 x 64 windows of 1/f texture side by side,
-    the scene and steps of :func:`bracket`'s figures, 2 % noise, starts anywhere in the
-    travel): see the README; in short, k windows within half a DOF of one height cost
-    about one bracket search (8 windows: 0.14 of the grabs of 8 brackets), each window
-    within 0.1 fine step of its focus at the 95th percentile.
+    the scene and steps of :func:`bracket`'s figures, 2 % noise, linear blur, starts
+    anywhere in the travel, 100 trials): 8 windows within +-0.25 DOF of one height took
+    10.1 grabs on average (16 at most) where 8 brackets took 70.9 (median ratio 0.14);
+    4 windows 9.8 against 35.3; one window 9.2 against 8.8. Spread over +-2 DOF, 4
+    windows took 14.1 against 37.2; with height estimates (1 DOF error) 8 windows took
+    7.8. Every textured window was focused (the brackets: 98 %), median error 0.07
+    fine step and 95th percentile 0.105 (the brackets: 0.05 and 0.12); a window without
+    texture was never focused, and with estimates it did not widen the walk (9.0 grabs
+    for 4 windows against 15.9 without).
 
     Parameters
     ----------
