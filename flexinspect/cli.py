@@ -731,6 +731,135 @@ def json_schema(what: str) -> dict[str, Any]:
     return scene_json_schema()
 
 
+@main.command("replay")
+@click.argument(
+    "stacks", metavar="STACK_OR_DIR...", nargs=-1, required=True, type=click.Path(path_type=str)
+)
+@click.option(
+    "--recipes",
+    "recipes",
+    metavar="RECIPE_OR_DIR",
+    multiple=True,
+    type=click.Path(path_type=str),
+    help="Replay every stack with these recipes (files, or directories of *.yaml; repeat) "
+    "instead of the ones each recording lists (found by family, checked by sha256).",
+)
+@click.option(
+    "--jobs",
+    type=WholeNumber(minimum=1),
+    metavar="N",
+    help="Worker processes [default: the number of cores].",
+)
+@click.option(
+    "--expect",
+    metavar="GOLDEN_DIR",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Compare each report with its golden (the same relative path under GOLDEN_DIR).",
+)
+@click.option(
+    "--update-golden",
+    is_flag=True,
+    help="With --expect: rewrite the goldens that differ (or are missing).",
+)
+@click.option(
+    "--junit",
+    metavar="OUT.xml",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write JUnit XML: one testsuite per stack, one testcase per chip.",
+)
+@click.option(
+    "--csv",
+    "csv_path",
+    metavar="OUT.csv",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write one CSV row per measured characteristic (for SPC tools).",
+)
+@click.option(
+    "--out",
+    required=True,
+    metavar="DIR",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Where the reports (DIR/<stack>/report.json) and summary.json go.",
+)
+@click.option("--quiet", is_flag=True, help="Print no progress lines on stderr.")
+@click.pass_context
+def replay(
+    ctx: click.Context,
+    stacks: Sequence[str],
+    recipes: Sequence[str],
+    jobs: int | None,
+    expect: Path | None,
+    update_golden: bool,
+    junit: Path | None,
+    csv_path: Path | None,
+    out: Path,
+    quiet: bool,
+) -> None:
+    """Replay recorded stacks strictly, for CI: reports, goldens, JUnit and CSV.
+
+    Every STACK_OR_DIR is a stack or a directory searched recursively for stacks. Exit
+    status 0 all as expected, 1 a chip failed (without --expect), a report differs from
+    its golden or a stack could not be replayed, 2 bad input, 4 an internal error.
+    """
+    from flexinspect.batch import run_batch
+
+    bar = _ProgressBar() if not quiet and sys.stderr.isatty() else None
+    progress = None if quiet else (bar.line if bar is not None else _say)
+    result = run_batch(
+        list(stacks),
+        out,
+        recipes=list(recipes) or None,
+        jobs=jobs,
+        expect=expect,
+        update_golden=update_golden,
+        junit=junit,
+        csv_path=csv_path,
+        progress=progress,
+    )
+    if bar is not None:
+        bar.close()
+    for s in result.stacks:
+        where = s.ref.rel.as_posix()
+        if s.error is not None and quiet:
+            click.echo(f"flexinspect: {where}: error: {one_line(s.error)}", err=True)
+        if not result.update_golden:
+            for d in s.differences:
+                click.echo(f"flexinspect: {where}: {one_line(d.line())}", err=True)
+    if result.update_golden:
+        click.echo(f"{result.updated} golden report(s) changed in {result.expect}", err=True)
+    if not quiet:
+        statuses = Counter(s.status for s in result.stacks)
+        tally = ", ".join(f"{statuses[k]} {k}" for k in ("pass", "fail", "differs", "error"))
+        click.echo(
+            f"{len(result.stacks)} stack(s): {tally}; summary written to {result.summary_path}",
+            err=True,
+        )
+    ctx.exit(result.exit_code)
+
+
+def _say(line: str) -> None:
+    click.echo(one_line(line), err=True)
+
+
+class _ProgressBar:
+    """On a terminal: each stack's line, and below it a bar of the stacks done."""
+
+    def __init__(self, width: int = 30) -> None:
+        self.width = width
+
+    def line(self, text: str) -> None:
+        match = re.match(r"\[(\d+)/(\d+)\]", text)
+        click.echo("\r\033[K" + one_line(text), err=True)
+        if match:
+            done, total = int(match.group(1)), int(match.group(2))
+            filled = round(self.width * done / max(total, 1))
+            bar = "#" * filled + "." * (self.width - filled)
+            click.echo(f"[{bar}] {done}/{total}", err=True, nl=False)
+
+    def close(self) -> None:
+        click.echo("\r\033[K", err=True, nl=False)
+
+
 def _register() -> None:
     from flexinspect.sim.commands import simulate_command
     from flexinspect.station.commands import station_group
