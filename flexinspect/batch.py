@@ -313,6 +313,7 @@ class StackResult:
             "error": self.error,
             "warnings": list(report.warnings) if report else [],
             "golden": str(self.golden) if self.golden is not None else None,
+            "as_golden": None if self.golden is None else not self.differences,
             "golden_updated": self.updated,
             "differences": [d.to_dict() for d in self.differences],
         }

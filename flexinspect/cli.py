@@ -733,7 +733,7 @@ def json_schema(what: str) -> dict[str, Any]:
 
 @main.command("replay")
 @click.argument(
-    "stacks", metavar="STACK_OR_DIR...", nargs=-1, required=True, type=click.Path(path_type=str)
+    "stacks", metavar="STACK", nargs=-1, required=True, type=click.Path(path_type=str)
 )
 @click.option(
     "--recipes",
@@ -795,9 +795,11 @@ def replay(
     out: Path,
     quiet: bool,
 ) -> None:
-    """Replay recorded stacks strictly, for CI: reports, goldens, JUnit and CSV.
+    """Replay many recorded stacks strictly, as CI does.
 
-    Every STACK_OR_DIR is a stack or a directory searched recursively for stacks. Exit
+    Writes a report per stack and a summary; compares with goldens, writes JUnit and CSV.
+
+    Each STACK (one or more) is a stack or a directory searched recursively for stacks. Exit
     status 0 all as expected, 1 a chip failed (without --expect), a report differs from
     its golden or a stack could not be replayed, 2 bad input, 4 an internal error.
     """
@@ -822,9 +824,8 @@ def replay(
         where = s.ref.rel.as_posix()
         if s.error is not None and quiet:
             click.echo(f"flexinspect: {where}: error: {one_line(s.error)}", err=True)
-        if not result.update_golden:
-            for d in s.differences:
-                click.echo(f"flexinspect: {where}: {one_line(d.line())}", err=True)
+        for d in s.differences:
+            click.echo(f"flexinspect: {where}: {one_line(d.line())}", err=True)
     if result.update_golden:
         click.echo(f"{result.updated} golden report(s) changed in {result.expect}", err=True)
     if not quiet:

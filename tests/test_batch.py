@@ -19,7 +19,7 @@ from junitparser import Error, Failure, JUnitXml
 
 from flexinspect.batch import CSV_COLUMNS, find_stacks
 from flexinspect.cli import main
-from flexinspect.errors import InputError
+from flexinspect.errors import HardwareError, InputError
 from flexinspect.report import Report
 from tests.conftest import FIXTURES, ROOT
 
@@ -274,3 +274,41 @@ def test_find_stacks_refuses_two_stacks_of_one_name(tree: dict[str, Path]) -> No
         find_stacks([tree["root"] / "a", other])
     # The same stack named twice is replayed once.
     assert len(find_stacks([tree["root"] / "sub", tree["root"] / "sub" / "b"])) == 1
+
+
+def test_recipes_override_the_recorded_ones_with_a_warning(tree: dict[str, Path]) -> None:
+    out = tree["base"] / "out-override"
+    edited = tree["base"] / "edited"
+    code, _, err = cli(
+        "replay", str(tree["root"] / "changed"), "--recipes", str(edited), "--jobs", "1",
+        "--out", str(out), "--quiet",
+    )  # fmt: skip
+    assert code == 0, err
+    report = Report.model_validate_json((out / "changed" / "report.json").read_text())
+    assert [r.path for r in report.recipes] == [str(edited / "soic-8.yaml")]
+    (warning,) = report.warnings
+    assert "differs from the one the stack was recorded with" in warning
+
+
+def test_an_internal_error_of_one_stack_is_exit_4_and_the_others_are_listed(
+    tree: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import flexinspect.job
+
+    def broken(_recipes: Any, _opener: Any, source: Any, *_a: Any, **_k: Any) -> Any:
+        if source.path.endswith("/a"):
+            raise RuntimeError("a bug")
+        raise HardwareError("the camera went away")
+
+    monkeypatch.setattr(flexinspect.job, "run_job", broken)
+    out = tree["base"] / "out-bug"
+    code, _, err = cli(
+        "replay", str(tree["root"] / "a"), str(tree["root"] / "sub"), "--jobs", "1", "--out",
+        str(out),
+    )  # fmt: skip
+    assert code == 4
+    assert "[1/2] a: error: internal error: RuntimeError: a bug" in err
+    assert "[2/2] b: error: the camera went away" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert [s["status"] for s in summary["stacks"]] == ["error", "error"]
+    assert summary["exit_code"] == 4
