@@ -4,8 +4,10 @@ Each argument is a stack (a directory with ``stack.yaml``, or the file itself) o
 directory searched recursively for stacks. Every stack is replayed with ``--strict``
 (a grab the stack cannot answer within its z tolerance is an error of that stack) and
 the plan it was recorded with, in worker processes (:class:`~concurrent.futures.
-ProcessPoolExecutor`, started with ``spawn``: OpenCV's thread pool does not survive a
-fork). A worker gets paths and returns the report as JSON text, never images.
+ProcessPoolExecutor`). The workers are forked from a ``forkserver`` that imported the
+image libraries once, never from the calling process: OpenCV's thread pool does not
+survive a fork, and the server never ran an image kernel. A worker gets paths and
+returns the report as JSON text, never images.
 
 The recipes: by default those the stack's ``report.json`` lists, each found by family
 among the recorded path and the shipped ``recipes/`` and accepted only with the sha256
@@ -447,14 +449,30 @@ def _compare_golden(result: StackResult, expect: Path, tolerances: Tolerances) -
     result.differences = compare_reports(golden, result.report, result.recipes, tolerances)
 
 
+#: Imported once by the fork server, so that each worker starts without importing them
+#: (about 1.7 s of CPU each: OpenCV, scikit-image, SciPy).
+PRELOAD = ("flexinspect.batch", "flexinspect.job", "flexinspect.station.replay")
+
+
+def _worker_init() -> None:
+    """One OpenCV thread per worker: the workers are the parallelism (as many as cores),
+    and a thread pool in each would only make them contend for the same cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
 def _results(tasks: Sequence[Task], jobs: int) -> Iterator[Outcome]:
     """Each task's outcome as it finishes (in this process for one job)."""
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:
             yield replay_task(task)
         return
-    context = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context) as pool:
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(PRELOAD))
+    with cf.ProcessPoolExecutor(
+        max_workers=min(jobs, len(tasks)), mp_context=context, initializer=_worker_init
+    ) as pool:
         futures = {pool.submit(replay_task, task): task for task in tasks}
         for future in cf.as_completed(futures):
             task = futures[future]

@@ -732,9 +732,7 @@ def json_schema(what: str) -> dict[str, Any]:
 
 
 @main.command("replay")
-@click.argument(
-    "stacks", metavar="STACK", nargs=-1, required=True, type=click.Path(path_type=str)
-)
+@click.argument("stacks", metavar="STACK", nargs=-1, required=True, type=click.Path(path_type=str))
 @click.option(
     "--recipes",
     "recipes",
