@@ -200,10 +200,107 @@ def with_seed(path: Path, seed: int) -> Station:
     return SimulatedStation.from_scene(scene.model_copy(update={"sensor": sensor}))
 
 
+@dataclass
+class Looks:
+    """What the real grabs of one light state showed on one chip, over the searches:
+    eq. 17 and the leads found (``None``: grabbed but not measured)."""
+
+    q: list[float]
+    leads: list[int | None]
+
+
+def looks_of(runs: dict[str, IlluminationOutcome[vl.LeadMeasurement]]) -> dict[LightState, Looks]:
+    """Every real grab of every state on one chip: the exhaustive searches' (each
+    candidate) and the superposition's confirming grabs."""
+    out: dict[LightState, Looks] = {}
+    for label in ("exhaustive", "exhaustive again"):
+        for c in runs[label].candidates:
+            look = out.setdefault(c.state, Looks([], []))
+            look.q.append(c.quality.q)
+            look.leads.append(c.leads_found)
+    for c in runs["superposition"].candidates:
+        if c.measured is not None:
+            look = out.setdefault(c.state, Looks([], []))
+            look.q.append(c.measured.q)
+            look.leads.append(c.real_leads)
+    return out
+
+
+def q_noise(ex: IlluminationOutcome[vl.LeadMeasurement],
+            again: IlluminationOutcome[vl.LeadMeasurement]) -> float:  # fmt: skip
+    """The noise of one grab's Q on a chip: from the two exhaustive searches' Q of each
+    state (a robust sigma of their differences over sqrt(2), so that a state whose
+    threshold jumped to another fixed point does not inflate it)."""
+    q2 = {c.state: c.quality.q for c in again.candidates}
+    d = np.array([c.quality.q - q2[c.state] for c in ex.candidates])
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+def classify(
+    runs: dict[str, IlluminationOutcome[vl.LeadMeasurement]], n_leads: int
+) -> tuple[str, str]:
+    """Why superposition chose another state than the exhaustive search, from the real
+    grabs of both states (kind, detail):
+
+    * ``tie``: both states showed every lead on their search's grab and their measured
+      Q differ by less than twice the noise of a difference of two grabs' Q;
+    * ``edge``: a lead at the edge of detection: real grabs of one of the two states
+      disagree on whether every lead shows;
+    * ``jump``: real grabs of one of the states differ in Q by more than ten times the
+      noise (eq. 17's threshold on another fixed point);
+    * ``other``.
+    """
+    ex, sp = runs["exhaustive"], runs["superposition"]
+    looks = looks_of(runs)
+    sigma = q_noise(ex, runs["exhaustive again"])
+    a, b = ex.chosen, sp.chosen
+    qa = next(c.quality.q for c in ex.candidates if c.state == a)
+    qb = next(c.quality.q for c in ex.candidates if c.state == b)
+    shown = [m.count >= n_leads for m in (ex.measurement, sp.measurement) if m is not None]
+    detail = f"Q(ex) {qa:.2f} vs {qb:.2f}, noise of one grab's Q {sigma:.2f}"
+    if len(shown) == 2 and all(shown) and abs(qa - qb) <= 2.0 * np.sqrt(2.0) * sigma:
+        return "tie", detail
+    for state in (a, b):
+        full = {n >= n_leads for n in looks[state].leads if n is not None}
+        if len(full) > 1:
+            return "edge", f"{short(state)} showed every lead on some grabs, not all; " + detail
+    for state in (a, b):
+        if np.ptp(looks[state].q) > 10.0 * max(sigma, 0.05):
+            return "jump", f"{short(state)} Q {min(looks[state].q):.1f}..{max(looks[state].q):.1f}"
+    return "other", detail
+
+
+def explain(runs: dict[str, IlluminationOutcome[vl.LeadMeasurement]], n_leads: int) -> None:
+    """The evidence behind a disagreement: the candidates the searches looked at, their
+    predicted and measured Q, the leads found on the synthesis and on each real grab,
+    the sources that saturated and the grabs that confirmed."""
+    ex, again, sp = runs["exhaustive"], runs["exhaustive again"], runs["superposition"]
+    looks = looks_of(runs)
+    measured = {c.state: c.quality.q for c in ex.candidates}
+    order = sorted(sp.candidates, key=lambda c: -c.quality.q)
+    keep = {ex.chosen, again.chosen, sp.chosen, *sp.confirmed}
+    saturated = list(sp.saturated_sources) or "none"
+    print(f"    expected {n_leads} leads; saturated sources {saturated}; basis levels "
+          f"{sp.basis_levels}; confirmed {[short(s) for s in sp.confirmed]}")  # fmt: skip
+    for rank, c in enumerate(order):
+        if rank >= 4 and c.state not in keep:
+            continue
+        real = ", ".join(
+            f"{q:.1f}:{'-' if n is None else n}"
+            for q, n in zip(looks[c.state].q, looks[c.state].leads, strict=True)
+        )
+        synth = "-" if c.leads_found is None else c.leads_found
+        print(f"    #{rank:<2} {short(c.state):<9} Qp {c.quality.q:7.2f} "
+              f"Qm {measured[c.state]:7.2f} synth leads {synth}; real Q:leads "
+              f"(exhaustive, again, confirm) {real}")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scene", action="append", type=Path)
     parser.add_argument("--seeds", type=int, default=3, help="noise draws per scene")
+    parser.add_argument("--explain", action="store_true",
+                        help="print the evidence behind each state chosen differently")  # fmt: skip
     args = parser.parse_args()
     scenes = args.scene or [
         p for p in sorted((ROOT / "fixtures/scenes").glob("*.yaml")) if load_scene(p)[0].parts
@@ -227,6 +324,9 @@ def main() -> None:
     gains_pred: list[float] = []
     gains_meas: list[float] = []
     kept = 0
+    kinds: dict[str, int] = {}
+    per_scene: dict[str, list[int]] = {}
+    confirmations: list[int] = []
     print(f"{'scene':<20} {'chip':<10} {'exhaustive':<10} {'superpos.':<10} {'continuous':<22} "
           f"{'rho':>6} {'Qp':>7} {'Qm':>7}")  # fmt: skip
     for scene, seed in [(s, k) for s in scenes for k in range(args.seeds)]:
@@ -252,6 +352,11 @@ def main() -> None:
             total += 1
             same += ex.chosen == sp.chosen
             again += ex.chosen == runs["exhaustive again"].chosen
+            confirmations.append(sp.confirmations)
+            tally = per_scene.setdefault(scene.stem, [0, 0, 0])
+            tally[0] += 1
+            tally[1] += ex.chosen == sp.chosen
+            tally[2] += ex.chosen == runs["exhaustive again"].chosen
             if ex.measurement is not None and ex.measurement.count >= chip.geometry.n_leads:
                 shown += 1
                 same_shown += ex.chosen == sp.chosen
@@ -274,6 +379,12 @@ def main() -> None:
             print(f"{where:<20} {chip.recipe.family:<10} {short(ex.chosen):<10} "
                   f"{short(sp.chosen):<10} {cont:<22} {rho:6.3f} "
                   f"{sp.predicted_quality or 0:7.1f} {sp.measured_quality:7.1f}")  # fmt: skip
+            if ex.chosen != sp.chosen:
+                kind, detail = classify(runs, chip.geometry.n_leads)
+                kinds[kind] = kinds.get(kind, 0) + 1
+                print(f"    differs: {kind}: {detail}")
+                if args.explain:
+                    explain(runs, chip.geometry.n_leads)
     if not total:
         print("no chips")
         return
@@ -284,6 +395,14 @@ def main() -> None:
           f"({100 * again / total:.1f} %)")  # fmt: skip
     print(f"  on the chips whose exhaustive choice shows every lead: {same_shown}/{shown} "
           f"({100 * same_shown / max(1, shown):.1f} %)")  # fmt: skip
+    ties = kinds.get("tie", 0)
+    print(f"  same state or a measured tie within noise: {same + ties}/{total} "
+          f"({100 * (same + ties) / total:.1f} %); the other states chosen: "
+          + (", ".join(f"{k} {v}" for k, v in sorted(kinds.items())) or "none"))  # fmt: skip
+    print("  per scene (same as exhaustive / exhaustive with itself): " + "; ".join(
+        f"{name} {t[1]}/{t[0]}, {t[2]}/{t[0]}" for name, t in per_scene.items()))  # fmt: skip
+    print(f"  superposition's confirming grabs per chip: mean "
+          f"{statistics.mean(confirmations):.2f}, max {max(confirmations)}")  # fmt: skip
     print(f"Spearman rho, predicted vs measured Q over all on/off states: pooled (ranks within "
           f"each chip) {pooled:.3f}; per chip median {statistics.median(rhos):.3f}, "
           f"min {min(rhos):.3f} (goal >= 0.95)")  # fmt: skip

@@ -8,16 +8,17 @@ leads should be (``mask``), and verify them in order of quality with the caller'
 measurement until one shows every lead:
 
 * ``exhaustive`` (today's behaviour): grab every candidate, rate, verify.
-* ``superposition`` (the default): grab one frame per source the candidates light, at a
-  level at which it does not saturate in the rated region, plus a dark frame when the
-  black level is not known (:func:`flexinspect.lighting.grab_basis`); synthesise every
-  candidate (:func:`flexinspect.lighting.compose`, clipped as the camera clips, rounded
-  as it rounds), rate and verify it on the synthesised image, then confirm the chosen
-  state with one real grab, measured again. Candidates rated above it whose synthesis
-  showed one lead fewer are grabbed first (a lead at the edge of detection is decided on
-  a real frame, as the exhaustive search decides it), and when the chosen state's real
-  grab shows fewer leads than its synthesis the next candidates that synthesised as
-  many are grabbed: at most ``max_confirm`` real grabs in all.
+* ``superposition`` (the default): grab one frame per source the candidates light, at
+  100 % first (the same grabs for every window at a z), again at a lower level where it
+  saturates in the rated region, plus a dark frame when the black level is not known
+  (:func:`flexinspect.lighting.grab_basis`); synthesise every candidate
+  (:func:`flexinspect.lighting.compose`, clipped as the camera clips, rounded as it
+  rounds) and rate it on the synthesis; then :func:`decide` chooses as the exhaustive
+  search would on real grabs, grabbing the contenders whose real frame could change the
+  choice (a lead at the edge of detection, a synthesis that a real grab contradicts, a
+  real Q below another candidate's prediction), at most ``max_confirm`` real grabs. The
+  chosen state's real grab is rated (``measured_quality``) and its lead measurement is
+  the outcome's (reused by the inspection).
 * ``levels: continuous`` (with ``superposition``): from the chosen state, each layer's
   intensity and diffuser level (0-100 %) are optimised on the synthesised images by
   Powell's method within the bounds (``scipy.optimize.minimize``), rounded to 0.1 %,
@@ -25,7 +26,8 @@ measurement until one shows every lead:
   when the real grab rates at least the chosen on/off state and shows as many leads.
 
 Grabs of one window: exhaustive ``len(candidates)``; superposition ``sources (+ regrabs)
-+ dark + confirm`` (8 for three layers with a known black level), continuous one more.
++ dark + confirm`` (7 for three layers with a known black level when the first real grab
+confirms), continuous one more.
 """
 
 from __future__ import annotations
@@ -66,9 +68,8 @@ class LeadCount(Protocol):
 
 M = TypeVar("M", bound=LeadCount)
 
-#: Most real grabs that confirm the chosen state (the first, and the next candidates
-#: when a real grab shows fewer leads than its synthesis).
-DEFAULT_MAX_CONFIRM = 3
+#: Most real grabs that decide between the synthesised candidates (:func:`decide`).
+DEFAULT_MAX_CONFIRM = 4
 #: Most evaluations of eq. 17 of the continuous optimisation.
 DEFAULT_MAX_EVALUATIONS = 400
 
@@ -76,13 +77,18 @@ DEFAULT_MAX_EVALUATIONS = 400
 @dataclass
 class Candidate:
     """One candidate light state and how it rated: ``quality`` on its grab
-    (exhaustive) or on its synthesis (``predicted``); ``leads_found`` when verified."""
+    (exhaustive) or on its synthesis (``predicted``); ``leads_found`` when verified
+    (on that grab or synthesis); ``measured`` and ``real_leads`` on a real grab when
+    the superposition search grabbed it to decide."""
 
     state: LightState
     quality: BinarizationQuality
     predicted: bool
     leads_found: int | None = None
     crop: np.ndarray | None = field(default=None, repr=False)
+    #: superposition: eq. 17 and the leads found on a real grab, when it was grabbed
+    measured: BinarizationQuality | None = None
+    real_leads: int | None = None
 
 
 @dataclass
@@ -135,6 +141,8 @@ class IlluminationOutcome(Generic[M]):
     saturated_sources: tuple[str, ...] = ()
     confirmations: int = 0
     continuous: ContinuousOutcome | None = None
+    #: superposition: the candidates grabbed to decide, in the order grabbed
+    confirmed: list[LightState] = field(default_factory=list)
 
 
 def crop_of(frame: np.ndarray, window: Window) -> np.ndarray:
@@ -223,6 +231,136 @@ def _verify_in_order(
     return best
 
 
+#: One real grab of a candidate: the crop, its eq. 17, its lead measurement.
+Look = tuple[np.ndarray, BinarizationQuality, M | None]
+
+
+@dataclass
+class Decision(Generic[M]):
+    """What :func:`decide` settled: the chosen candidate, the real grab of it that
+    stands for it (``look``), and every real grab taken (candidate index: its grabs, in
+    order; ``grabbed``: the indices in the order grabbed)."""
+
+    chosen: int
+    look: Look[M]
+    real: dict[int, list[Look[M]]]
+    grabbed: list[int]
+
+
+def decide(
+    candidates: list[Candidate],
+    grab_crop: Callable[[LightState], np.ndarray],
+    rate: Callable[[np.ndarray], BinarizationQuality],
+    verify: Callable[[np.ndarray], M] | None,
+    expected: int,
+    budget: int,
+) -> Decision[M]:
+    """Choose among synthesised candidates as the exhaustive search would on real
+    grabs, grabbing the contenders whose real frame could change the choice.
+
+    The exhaustive search takes, in order of measured Q, the first candidate whose
+    grab shows every lead (else the first of those that show the most). Here the
+    evidence of a candidate is its real grab once it has one (measured Q, leads found
+    on it), else its synthesis (predicted Q, leads found on the synthesis, measured
+    lazily in that order); the decision on that evidence is grabbed, and:
+
+    * a candidate ranked above it whose synthesis showed one lead short of every lead
+      (a lead at the edge of detection: a synthesis carries the noise of several
+      frames and loses such a lead more often than a real grab does) is grabbed
+      first, the best-ranked first, until one such grab shows the synthesis right (no
+      more leads): then the edge is closed;
+    * a real grab that shows fewer leads than a synthesis that showed every lead is
+      one look against another: a second real grab decides (two looks of three). A
+      lead found on only some grabs of a state is one the exhaustive search finds by
+      chance; the majority is what it most often sees;
+    * a real grab that shows fewer leads, or rates below another candidate's
+      prediction (a tie within the noise, or eq. 17's threshold on another fixed
+      point), moves the decision on: the next decision is grabbed in turn.
+
+    At most ``budget`` grabs; when they run out, the same rule picks among the
+    candidates grabbed. Grabs are of whole candidate states, so a caller that caches
+    frames by light state shares them between windows.
+    """
+    real: dict[int, list[Look[M]]] = {}
+    grabbed: list[int] = []
+
+    def synth_count(i: int) -> int:
+        c = candidates[i]
+        if c.leads_found is None:
+            assert verify is not None and c.crop is not None
+            c.leads_found = verify(c.crop).count
+        return c.leads_found
+
+    def look_count(look: Look[M]) -> int:
+        return look[2].count if look[2] is not None else 0
+
+    def standing(i: int) -> Look[M]:
+        # one look: it; two (a synthesis with every lead, a grab without): the second
+        # when it shows every lead (two of three), else the one with more leads
+        looks = real[i]
+        if len(looks) > 1 and look_count(looks[-1]) >= expected:
+            return looks[-1]
+        return max(looks, key=look_count)
+
+    def key(i: int) -> float:
+        return standing(i)[1].q if i in real else candidates[i].quality.q
+
+    def count(i: int) -> int:
+        return look_count(standing(i)) if i in real else synth_count(i)
+
+    def ranked() -> list[int]:
+        return sorted(range(len(candidates)), key=lambda i: -key(i))
+
+    def decision(pool: list[int]) -> int:
+        if verify is None:
+            return pool[0]
+        best = pool[0]
+        for i in pool:
+            n = count(i)
+            if n > count(best):
+                best = i
+            if n >= expected:
+                return i
+        return best
+
+    def disputed(i: int) -> bool:
+        return (
+            verify is not None
+            and len(real.get(i, ())) == 1
+            and synth_count(i) >= expected
+            and count(i) < expected
+        )
+
+    edge_open = verify is not None
+    while len(grabbed) < budget:
+        order = ranked()
+        d = decision(order)
+        edge = edge_open and count(d) >= expected
+        todo = next(
+            (
+                i
+                for i in order[: order.index(d)]
+                if disputed(i) or (edge and i not in real and 1 <= count(i) == expected - 1)
+            ),
+            None,
+        )
+        if todo is None:
+            if d in real:
+                break
+            todo = d
+        crop = grab_crop(candidates[todo].state)
+        m = verify(crop) if verify is not None else None
+        real.setdefault(todo, []).append((crop, rate(crop), m))
+        grabbed.append(todo)
+        look = standing(todo)
+        candidates[todo].measured = look[1]
+        candidates[todo].real_leads = look_count(look) if m is not None else None
+        if todo != d and synth_count(todo) < expected and count(todo) < expected:
+            edge_open = False  # the synthesis' shortfall was right: the edge is closed
+    chosen = decision([i for i in ranked() if i in real])
+    return Decision(chosen, standing(chosen), real, grabbed)
+
+
 def _exhaustive(
     grab: Grab,
     states: Sequence[LightState],
@@ -301,45 +439,10 @@ def _superposition(
     candidates = [
         Candidate(s, q, True, crop=c) for s, q, c in zip(states, qualities, synths, strict=True)
     ]
-    order = best_first(qualities)
-    chosen = order[0]
-    if verify is not None:
-        chosen, _ = _verify_in_order(candidates, verify, expected_leads)
-
-    # Confirm with real grabs (at most max_confirm): first, when the chosen one
-    # synthesised every lead, the candidates rated above it whose synthesis showed one
-    # lead fewer (but one at least: a lead at the edge of
-    # detection is decided on a real frame, as the exhaustive search decides it), then
-    # the chosen one, then, when its real grab shows fewer leads than its synthesis, the
-    # next candidates that synthesised as many.
-    budget = max(1, max_confirm)
-    queue = [chosen]
-    target = candidates[chosen].leads_found or 0
-    if verify is not None:
-        above = order[: order.index(chosen)]
-        near = [
-            i
-            for i in above
-            if target >= expected_leads and 1 <= (candidates[i].leads_found or 0) == target - 1
-        ]
-        below = [i for i in order[order.index(chosen) + 1 :]
-                 if (candidates[i].leads_found or 0) >= target]  # fmt: skip
-        queue = [*near[: budget - 1], chosen, *below]
-    best: tuple[int, np.ndarray, BinarizationQuality, M | None] | None = None
-    confirmations = 0
-    for i in queue[:budget]:
-        real = grab_crop(candidates[i].state)
-        grabs += 1
-        confirmations += 1
-        q_real = rate(real)
-        m = verify(real) if verify is not None else None
-        count = m.count if m is not None else 0
-        if best is None or (best[3] is not None and count > best[3].count):
-            best = (i, real, q_real, m)
-        if m is None or count >= target or count >= expected_leads:
-            break
-    assert best is not None
-    index, real, q_real, measurement = best
+    decided = decide(candidates, grab_crop, rate, verify, expected_leads, max(1, max_confirm))
+    grabs += len(decided.grabbed)
+    index = decided.chosen
+    real, q_real, measurement = decided.look
     outcome: IlluminationOutcome[M] = IlluminationOutcome(
         search="superposition",
         levels=config.levels,
@@ -354,7 +457,8 @@ def _superposition(
         basis_levels=basis.levels(),
         black=basis.black,
         saturated_sources=basis.saturated,
-        confirmations=confirmations,
+        confirmations=len(decided.grabbed),
+        confirmed=[candidates[i].state for i in decided.grabbed],
     )
     if config.levels == "continuous":
         _continuous(outcome, basis, grab_crop, mask, config, verify, saturation, max_evaluations)

@@ -15,18 +15,23 @@ a real grab would. This module is the one home of that rule; the stack replay
 
 Basis levels. A frame is only a faithful measure of its source where it does not
 saturate: a saturated pixel says "at least this bright", so dimming it (a continuous
-level, or a gain below 1) would predict too dark a pixel. :func:`grab_basis` grabs each
-source at 100 % and, while the frame has saturated pixels in the region that is rated,
-grabs it again at a lower level (the level times ``max(0.1, (1 - f) / 2)`` for a
-saturated fraction ``f``), at most ``max_regrabs`` times per source. The frames of a
-source are merged as a high-dynamic-range image at level 100 %: each pixel from the
-brightest frame in which it is not saturated, scaled by its level (``black + (B - black)
-/ a``), so that on/off states keep the noise of one grab where nothing saturates and
-dimmed states are predicted where the 100 % frame saturated.
+level, or a gain below 1) would predict too dark a pixel. :func:`grab_basis` grabs every
+source at 100 % first and then, while a source's frame has saturated pixels in the region
+that is rated, grabs it again at a lower level (the rung of one ladder, 2 ** (-k / 2), at
+or below the level times ``max(0.1, (1 - f) / 2)`` for a saturated fraction ``f``), at
+most ``max_regrabs`` times per source. The frames of a source are merged as a
+high-dynamic-range image at level 100 %: each pixel from the brightest frame in which it
+is not saturated, scaled by its level (``black + (B - black) / a``), so that on/off
+states keep the noise of one grab where nothing saturates and dimmed states are
+predicted where the 100 % frame saturated. Where the 100 % frame saturated, a state
+lighting the source at full power is predicted saturated (the frame's ``clipped``
+mask): the dimmer frame's estimate there carries its noise times ``1 / a`` and would
+often fall just below the saturation, where the camera delivers the saturation.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -41,15 +46,27 @@ DEFAULT_MAX_REGRABS = 3
 @dataclass(frozen=True)
 class BasisFrame:
     """One source's frame: ``image`` grabbed with only ``source`` lit at ``level``
-    (a fraction of full power, 0 < level <= 1)."""
+    (a fraction of full power, 0 < level <= 1).
+
+    ``clipped`` (optional, the shape of ``image``) marks the pixels at which a frame of
+    the source grabbed at ``level`` was at the saturation: there the source is known to
+    be at least that bright, so any state lighting it at least as strongly (with the
+    others adding light) saturates, whatever value a dimmer frame estimated for it.
+    """
 
     source: str
     image: np.ndarray
     level: float
+    clipped: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.level <= 1.0:
             raise ValueError(f"{self.source}: level must be in (0, 1], got {self.level}")
+        if self.clipped is not None and np.shape(self.clipped) != np.shape(self.image):
+            raise ValueError(
+                f"{self.source}: clipped has shape {np.shape(self.clipped)}, "
+                f"the image {np.shape(self.image)}"
+            )
 
 
 @dataclass(frozen=True)
@@ -102,7 +119,12 @@ class Basis:
 
     def _map(self, fn: Callable[[np.ndarray], np.ndarray]) -> Basis:
         frames = {
-            name: BasisFrame(name, np.ascontiguousarray(fn(np.asarray(f.image))), f.level)
+            name: BasisFrame(
+                name,
+                np.ascontiguousarray(fn(np.asarray(f.image))),
+                f.level,
+                None if f.clipped is None else np.ascontiguousarray(fn(f.clipped)),
+            )
             for name, f in self.frames.items()
         }
         return Basis(frames, self.black, self.saturation, self.grabs, self.saturated,
@@ -151,7 +173,15 @@ def compose(basis: Basis, state: LightState) -> np.ndarray:
         first = next(iter(basis.frames.values()))
         return np.full(np.asarray(first.image).shape, basis.black, np.float32)
     plan = [(basis.frames[s].image, w / basis.frames[s].level) for s, w in weights.items()]
-    return superpose(plan, basis.black, basis.saturation)
+    out = superpose(plan, basis.black, basis.saturation)
+    # Where a source lit at least as strongly as in a frame that saturated there, the
+    # camera saturates: a dimmer frame's estimate of that pixel carries its noise
+    # scaled by the inverse level and would often fall just below the saturation.
+    for name, gain in zip(weights, (g for _, g in plan), strict=True):
+        clipped = basis.frames[name].clipped
+        if clipped is not None and gain >= 1.0 - 1e-9:
+            out[clipped] = np.float32(basis.saturation)
+    return out
 
 
 def quantise(image: np.ndarray, dtype: np.dtype | type) -> np.ndarray:
@@ -199,6 +229,21 @@ def basis_states(sources: Iterable[str]) -> list[LightState]:
     return [source_state(s) for s in sources]
 
 
+def level_rung(target: float, min_level: float = 0.01) -> float:
+    """The brightest level of the ladder ``2 ** (-k / 2)`` (k = 1, 2, ...; 70.7 %, 50 %,
+    35.4 %, 25 %, ...) at or below ``target``, never below ``min_level``, rounded to
+    0.1 %.
+
+    Levels from one ladder rather than from each frame's own saturated fraction make
+    the regrabs of chips at the same z the same light states, so a caller that caches
+    frames by light state (several chips of one tray group) grabs them once.
+    """
+    if target <= min_level:
+        return min_level
+    k = max(1, math.ceil(-2.0 * math.log2(target) - 1e-9))
+    return max(min_level, round(2.0 ** (-k / 2.0), 3))
+
+
 def grab_basis(
     grab: Callable[[LightState], np.ndarray],
     sources: Sequence[str],
@@ -214,46 +259,49 @@ def grab_basis(
 
     ``grab(state)`` returns a frame under ``state`` (the caller applies the lights).
     ``region(frame)`` gives the pixels that count for saturation (e.g. the window or the
-    leads' mask; default the whole frame). Each source is grabbed at 100 %; while its
-    frame has pixels at the saturation in the region it is grabbed again at the level
-    times ``max(0.1, (1 - f) / 2)`` (``f`` the saturated fraction), at most
-    ``max_regrabs`` times and never below ``min_level``: at most ``len(sources) * (1 +
-    max_regrabs) + 1`` grabs. The dark frame's mean is the black level. The frames of a
-    source are merged at level 100 % (float32; see the module docstring).
+    leads' mask; default the whole frame). Every source is grabbed at 100 % first (the
+    same grabs for every window at this z, in the same order); then, while a source's
+    frame has pixels at the saturation in the region, it is grabbed again at the rung of
+    :func:`level_rung` at or below the level times ``max(0.1, (1 - f) / 2)`` (``f`` the
+    saturated fraction), at most ``max_regrabs`` times and never below ``min_level``:
+    at most ``len(sources) * (1 + max_regrabs) + 1`` grabs. The dark frame's mean is the
+    black level. The frames of a source are merged at level 100 % (float32; see the
+    module docstring); the pixels its 100 % frame showed at the saturation are kept as
+    the frame's ``clipped`` mask (:func:`compose` saturates them at full power).
     """
     if not sources:
         raise ValueError("grab_basis: at least one source is needed")
     pick = region or (lambda img: img)
     n = 0
     grabbed: dict[str, list[tuple[float, np.ndarray]]] = {}
-    still: list[str] = []
-    dtype: np.dtype | None = None
     for source in sources:
-        level = 1.0
-        image = np.asarray(grab(source_state(source, level)))
-        dtype = image.dtype
+        grabbed[source] = [(1.0, np.asarray(grab(source_state(source, 1.0))))]
         n += 1
-        frames = [(level, image)]
+    dtype = grabbed[sources[0]][0][1].dtype
+    still: list[str] = []
+    for source in sources:
+        frames = grabbed[source]
+        level, image = frames[0]
         for _ in range(max_regrabs):
             values = np.asarray(pick(image))
             frac = float(np.count_nonzero(values >= saturation)) / max(1, values.size)
             if frac == 0.0 or level <= min_level:
                 break
-            level = max(min_level, round(level * max(0.1, (1.0 - frac) / 2.0), 3))
+            level = level_rung(level * max(0.1, (1.0 - frac) / 2.0), min_level)
             image = np.asarray(grab(source_state(source, level)))
             n += 1
             frames.append((level, image))
         if np.count_nonzero(np.asarray(pick(image)) >= saturation):
             still.append(source)
-        grabbed[source] = frames
     if black is None:
         dark = grab(LightState())
         n += 1
         black = float(np.mean(np.asarray(pick(dark)), dtype=np.float64))
-    merged = {
-        name: BasisFrame(name, merge_levels(frames, black, saturation), 1.0)
-        for name, frames in grabbed.items()
-    }
+    merged = {}
+    for name, frames in grabbed.items():
+        full = frames[0][1] >= saturation
+        merged[name] = BasisFrame(name, merge_levels(frames, black, saturation), 1.0,
+                                  full if full.any() else None)  # fmt: skip
     levels = {
         name: tuple(round(100.0 * lv, 1) for lv, _ in frames) for name, frames in grabbed.items()
     }

@@ -10,8 +10,12 @@ import numpy as np
 import pytest
 
 from flexinspect.errors import InputError
-from flexinspect.illumination_search import optimise_levels, search_illumination
-from flexinspect.lighting import Basis, BasisFrame, compose
+from flexinspect.illumination_search import (
+    DEFAULT_MAX_CONFIRM,
+    optimise_levels,
+    search_illumination,
+)
+from flexinspect.lighting import DEFAULT_MAX_REGRABS, Basis, BasisFrame, compose
 from flexinspect.lightstate import LightState
 from flexinspect.procedure import match_recipe
 from flexinspect.recipe import Illumination, LoadedRecipe, load_recipe, load_recipes
@@ -120,7 +124,13 @@ def test_superposition_chooses_what_exhaustive_chooses(three: tuple[Station, lis
         assert (ex.grabs, sp.grabs) == (ex_grab.grabs, sp_grab.grabs)
         regrabs = sum(len(v) - 1 for v in sp.basis_levels.values())
         assert ex.grabs == 26 and sp.grabs == 6 + regrabs + sp.confirmations
-        assert sp.grabs <= 6 * (1 + 3) + 3 and 1 <= sp.confirmations <= 3
+        assert 1 <= sp.confirmations <= DEFAULT_MAX_CONFIRM
+        assert sp.grabs <= 6 * (1 + DEFAULT_MAX_REGRABS) + DEFAULT_MAX_CONFIRM
+        assert sp.confirmed[: sp.confirmations] == sp_grab.states[-sp.confirmations :]
+        # the basis comes first, every source at 100 % before any regrab
+        assert [s.single_source() for s in sp_grab.states[:6]] == [
+            (f"led{k}.{t}", 1.0) for k in (1, 2, 3) for t in ("clear", "diffused")
+        ]
         # every candidate's predicted Q is its measured Q (noise off: rounding only)
         measured = {c.state: c.quality.q for c in ex.candidates}
         for c in sp.candidates:

@@ -14,6 +14,7 @@ from flexinspect.lighting import (
     candidate_sources,
     compose,
     grab_basis,
+    level_rung,
     quantise,
     source_state,
     superpose,
@@ -225,3 +226,75 @@ def test_crop_and_select_keep_the_rule() -> None:
     np.testing.assert_array_equal(compose(basis.select(mask), state), full[mask])
     with pytest.raises(ValueError, match="level must be in"):
         BasisFrame("led1.clear", np.zeros(2), 0.0)
+
+
+class NoisyCamera(LinearCamera):
+    """:class:`LinearCamera` with Gaussian read noise, seeded."""
+
+    def __init__(self, radiance: dict[str, np.ndarray], black: float, saturation: float,
+                 sigma: float, seed: int = 0) -> None:  # fmt: skip
+        super().__init__(radiance, black, saturation)
+        self.sigma = sigma
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, state: LightState) -> np.ndarray:
+        self.grabs += 1
+        acc = np.full(next(iter(self.radiance.values())).shape, self.black)
+        for name, w in state.source_weights().items():
+            acc = acc + w * self.radiance[name]
+        acc = acc + self.rng.normal(0.0, self.sigma, acc.shape)
+        return np.clip(np.rint(acc), 0, self.saturation).astype(np.uint8)
+
+
+def test_a_source_at_full_power_saturates_where_its_frame_did() -> None:
+    # Leads just at the saturation: the 100 % frame clips them, the dimmer frame
+    # estimates them with its noise times 1/level, often below the saturation. A state
+    # lighting the source at full power is predicted saturated there, as the camera
+    # delivers it: the synthesis of the single-source state is its 100 % frame.
+    rng = np.random.default_rng(5)
+    radiance = {"led1.clear": rng.uniform(245.0, 262.0, (30, 30)),
+                "led2.clear": rng.uniform(0.0, 40.0, (30, 30))}  # fmt: skip
+    camera = NoisyCamera(radiance, black=2.0, saturation=255.0, sigma=3.0)
+    grabbed: list[LightState] = []
+
+    def grab(state: LightState) -> np.ndarray:
+        grabbed.append(state)
+        return camera(state)
+
+    basis = grab_basis(grab, list(radiance), saturation=255.0, black=2.0)
+    frame = basis.frames["led1.clear"]
+    assert frame.clipped is not None and frame.clipped.any()
+    assert basis.frames["led2.clear"].clipped is None  # never saturated
+    assert (frame.image[frame.clipped] < 255.0).any()  # the dimmer frame's estimate
+    # the first grabs are every source at 100 %, in order: the same for every window
+    assert grabbed[:2] == [source_state("led1.clear"), source_state("led2.clear")]
+    assert basis.levels()["led1.clear"][0] == 100.0 and len(basis.levels()["led1.clear"]) > 1
+    full = compose(basis, source_state("led1.clear"))
+    assert np.all(full[frame.clipped] == 255.0)
+    both = compose(basis, LightState(leds=(100, 100)))
+    assert np.all(both[frame.clipped] == 255.0)
+    # dimmed, the source is predicted from the dimmer frame (no clip imposed)
+    dim = compose(basis, LightState(leds=(50,)))
+    np.testing.assert_allclose(dim, np.clip(2.0 + 0.5 * (frame.image - 2.0), 0, 255), rtol=1e-6)
+    # crop and select keep the mask
+    sub = basis.crop((3, 4, 10, 8)).frames["led1.clear"].clipped
+    assert sub is not None and np.array_equal(sub, frame.clipped[4:12, 3:13])
+    sel = basis.select(frame.clipped).frames["led1.clear"].clipped
+    assert sel is not None and sel.all()
+    with pytest.raises(ValueError, match="clipped has shape"):
+        BasisFrame("led1.clear", np.zeros((2, 2)), 1.0, np.zeros((3, 3), bool))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(1e-4, 1.0), st.sampled_from([0.01, 0.05]))
+def test_level_rungs_are_one_ladder(target: float, min_level: float) -> None:
+    rung = level_rung(target, min_level)
+    assert min_level <= rung <= 1.0
+    if target > min_level:
+        # the brightest rung at or below the target: the next one up is above it
+        assert rung <= target + 6e-4
+        k = round(-2.0 * np.log2(rung))
+        assert rung == pytest.approx(2.0 ** (-k / 2.0), abs=6e-4) or rung == min_level
+        assert rung == min_level or 2.0 ** (-(k - 1) / 2.0) > target - 6e-4
+    else:
+        assert rung == min_level
