@@ -556,6 +556,15 @@ def _source(
 @click.option("--overwrite", is_flag=True, help="Replace a stack already at --out.")
 @click.option("--quiet", is_flag=True, help="Print no progress lines on stderr.")
 @click.option(
+    "--crop",
+    type=click.Choice(["none", "windows"]),
+    default="none",
+    show_default=True,
+    help="windows: keep the backlight sweep's frames whole and, of every later grab, "
+    "only the parts' windows (roi_px), every image compressed as much as PNG allows: a "
+    "recording small enough to keep; a replay answers only those windows.",
+)
+@click.option(
     "--plan",
     type=click.Choice(["tray", "chip"]),
     default="tray",
@@ -574,6 +583,7 @@ def record(
     report_path: Path | None,
     overwrite: bool,
     quiet: bool,
+    crop: str,
     plan: str,
 ) -> None:
     """Record every frame of a run into a stack for replay.
@@ -597,6 +607,7 @@ def record(
         basis=basis,
         overwrite=overwrite,
         plan="chip" if plan == "chip" else "tray",
+        crop="windows" if crop == "windows" else "none",
     )
     if not quiet:
         click.echo(f"recorded {out}; report written to {_where(result.path)}", err=True)

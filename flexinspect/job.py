@@ -46,7 +46,7 @@ from flexinspect.procedure import (
     Segmented,
 )
 from flexinspect.recipe import LoadedRecipe, load_recipes
-from flexinspect.record import start_recording
+from flexinspect.record import CropMode, check_read, start_recording, tell_windows
 from flexinspect.report import (
     STDOUT,
     ChipReport,
@@ -210,6 +210,10 @@ def inspect_into(
     try:
         for event in procedure.run():
             if isinstance(event, Segmented):
+                # record --crop windows: the recorder (or a replay) learns the windows read
+                tell_windows(
+                    procedure.station.camera, [b.window_px for b in event.segmentation.blobs]
+                )
                 n = event.parts
                 report.segmentation = segmentation_report(event, procedure.io.stage.z_mm, ps)
                 if event.message:
@@ -219,6 +223,7 @@ def inspect_into(
                 if len(event.chips) > 1:
                     say(_focused_line(event))
             elif isinstance(event, ChipDone):
+                check_read(procedure.station.camera, event.result)  # record --crop windows
                 chip = ChipReport.of_result(event.result, ps)
                 report.chips.append(chip)
                 report.summary = Summary.of(report.chips)
@@ -320,6 +325,7 @@ def run_job(
     overwrite: bool = False,
     warnings: Sequence[str] = (),
     plan: Plan = "tray",
+    crop: CropMode = "none",
 ) -> JobResult:
     """Run the procedure and write the report to ``out`` (``-``: standard output).
 
@@ -327,7 +333,7 @@ def run_job(
     :mod:`flexinspect.record`); with ``basis`` also one frame per single source at each
     focused z. The stack is closed (written) however the run ends. ``warnings`` go into
     the report's ``warnings``; ``plan`` is the procedure's (:data:`flexinspect.procedure.
-    PLANS`).
+    PLANS`); ``crop`` the recording's (:data:`flexinspect.record.CropMode`).
 
     Raises the error that stopped the run (after the report is written); otherwise
     returns the report and the exit status it calls for.
@@ -367,7 +373,7 @@ def run_job(
         try:
             on_focused = None
             if record is not None:
-                recorder, writer = start_recording(station, record, overwrite=overwrite)
+                recorder, writer = start_recording(station, record, overwrite=overwrite, crop=crop)
                 if basis:
                     on_focused = recorder.record_basis
             sink: ChipImageWriter | None = None

@@ -26,12 +26,13 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
+from flexinspect.errors import ReplayError
 from flexinspect.lightstate import LightState
-from flexinspect.stack import EXACT_Z_MM, StackWriter
+from flexinspect.stack import EXACT_Z_MM, StackWriter, Window, covered
 from flexinspect.station.base import Camera, Lights, Stage, Station
 
 _Z_DECIMALS = 6
@@ -49,15 +50,72 @@ def basis_states(n_layers: int) -> list[LightState]:
     return states
 
 
-class RecordingCamera:
-    """A camera that records what it grabs (see the module docstring)."""
+#: ``record --crop``: ``none`` keeps every frame whole; ``windows`` keeps the frames
+#: grabbed before the parts are segmented (the backlight sweep) whole and, of every
+#: later grab, only the parts' windows.
+CropMode = Literal["none", "windows"]
+CROP_MODES: tuple[CropMode, ...] = ("none", "windows")
+#: How far beyond a part's window a crop reaches, as a fraction of the window's larger
+#: side (at least :data:`CROP_PAD_MIN_PX`): a focus window on a row of leads reaches a
+#: few pixels past the window of a small part. Every window a chip was read in is
+#: checked against the crops when it is done (:func:`check_read`): a window outside
+#: them is an error, never a chip measured on zeros.
+CROP_PAD_FRACTION = 0.05
+CROP_PAD_MIN_PX = 4
 
-    def __init__(self, camera: Camera, lights: Lights, stage: Stage, writer: StackWriter) -> None:
+
+class RecordingCamera:
+    """A camera that records what it grabs (see the module docstring).
+
+    It keeps no frame in memory: only where each (light state, z) was written, and
+    a second grab there reads it back from the stack, so memory stays flat however
+    many frames a run grabs. With ``crop="windows"``, once :meth:`use_windows` is
+    told the parts' windows, each new grab is written as one crop per window
+    (padded by :data:`CROP_PAD_FRACTION`, with its ``roi_px``) and the procedure gets
+    what a replay will answer: the crops pasted into a frame of zeros.
+    """
+
+    def __init__(
+        self,
+        camera: Camera,
+        lights: Lights,
+        stage: Stage,
+        writer: StackWriter,
+        *,
+        crop: CropMode = "none",
+    ) -> None:
         self.camera = camera
         self.lights = lights
         self.stage = stage
         self.writer = writer
-        self._frames: dict[tuple[LightState, float], np.ndarray] = {}
+        self.crop = crop
+        self._frames: dict[tuple[LightState, float], list[int]] = {}
+        self._rois: list[Window] | None = None
+
+    def use_windows(self, windows: Sequence[Window]) -> None:
+        """The windows the procedure reads from now on (its parts'); with
+        ``crop="windows"`` the grabs from now on are kept as crops of them."""
+        if self.crop != "windows" or not windows:
+            return
+        shape = self.writer.shape
+        if shape is None:
+            return  # no full frame yet: crops would have no size to be pasted into
+        self._rois = _merge_inside([_padded(w, shape) for w in windows])
+
+    def check_read(self, what: str, windows: Sequence[Window]) -> None:
+        """Refuse (:class:`~flexinspect.errors.ReplayError`) a window the procedure
+        read (``what``: whose) that the crops kept since segmentation do not hold: the
+        procedure saw zeros there, and so would a replay."""
+        if self._rois is None:
+            return
+        for window in windows:
+            if not covered(window, self._rois):
+                raise ReplayError(
+                    f"{self.writer.directory}: record --crop windows: {what} was read in "
+                    f"the window {list(window)}, outside the crops kept "
+                    f"({', '.join(str(list(r)) for r in self._rois)}); record without "
+                    "--crop for this scene"
+                )
 
     def grab(self) -> np.ndarray:
         state = self.lights.state
@@ -65,10 +123,19 @@ class RecordingCamera:
         key = (state, round(z, _Z_DECIMALS))
         known = self._frames.get(key)
         if known is not None:
-            return known
+            return self.writer.read_back(known)
         image = self.camera.grab()
-        self.writer.add(image, z, state)
-        self._frames[key] = image
+        first = len(self.writer.frames)
+        if self._rois is None:
+            self.writer.add(image, z, state)
+        else:
+            out = np.zeros_like(image)
+            for x, y, w, h in self._rois:
+                crop = image[y : y + h, x : x + w]
+                self.writer.add(crop, z, state, roi_px=(x, y, w, h))
+                out[y : y + h, x : x + w] = crop
+            image = out
+        self._frames[key] = list(range(first, len(self.writer.frames)))
         return image
 
     def record_basis(self, _z_mm: float) -> None:
@@ -90,12 +157,14 @@ class RecordingCamera:
 
 
 def start_recording(
-    station: Station, out: str | Path, *, overwrite: bool = False
+    station: Station, out: str | Path, *, overwrite: bool = False, crop: CropMode = "none"
 ) -> tuple[RecordingCamera, StackWriter]:
     """Put a recorder in front of ``station``'s camera; returns it and its writer.
 
     The stack keeps the station's pixel size, black level, saturation, start z and
-    travel, so that its replay station moves like the recorded one.
+    travel, so that its replay station moves like the recorded one. With
+    ``crop="windows"`` the images are written as small as PNG allows (a recording
+    meant to be kept) and the grabs after segmentation as crops (:class:`RecordingCamera`).
     """
     writer = StackWriter(
         out,
@@ -106,13 +175,83 @@ def start_recording(
         travel_mm=station.stage.travel_mm,
         z_tolerance_mm=recorded_tolerance_mm(station.stage),
         overwrite=overwrite,
+        smallest=crop == "windows",
     )
-    recorder = RecordingCamera(station.camera, station.lights, station.stage, writer)
+    recorder = RecordingCamera(station.camera, station.lights, station.stage, writer, crop=crop)
     station.camera = recorder
     return recorder, writer
 
 
 BasisHook = Callable[[float], None]
+
+
+def tell_windows(camera: object, windows: Sequence[Window]) -> None:
+    """Tell the station's camera the windows the procedure reads from now on (its
+    parts', once segmented): a :class:`RecordingCamera` with ``crop="windows"`` keeps
+    only them, a replay camera refuses crops that do not hold them. Other cameras do
+    not listen (called by :func:`flexinspect.job.inspect_into` on ``Segmented``)."""
+    listen = getattr(camera, "use_windows", None)
+    if callable(listen):
+        listen(list(windows))
+
+
+class _HasWindow(Protocol):
+    @property
+    def window_px(self) -> Window: ...
+
+
+class ChipLike(Protocol):
+    """What :func:`check_read` reads of a chip's result (a ``ChipResult``)."""
+
+    @property
+    def index(self) -> int: ...
+
+    @property
+    def blob(self) -> _HasWindow: ...
+
+    @property
+    def focus_window(self) -> Window | None: ...
+
+
+def check_read(camera: object, chip: ChipLike) -> None:
+    """Tell the station's camera the windows a chip was read in (its window and its
+    focus window), once it is done: a recorder or a replay camera answering from crops
+    refuses one outside them (called by :func:`flexinspect.job.inspect_into` on
+    ``ChipDone``)."""
+    check = getattr(camera, "check_read", None)
+    if callable(check):
+        windows = [chip.blob.window_px]
+        if chip.focus_window is not None:
+            windows.append(chip.focus_window)
+        check(f"chip {chip.index}", windows)
+
+
+def _padded(window: Window, shape: tuple[int, int]) -> Window:
+    """``window`` grown on each side by :data:`CROP_PAD_FRACTION` of its larger side
+    (at least :data:`CROP_PAD_MIN_PX`), inside the frame of ``shape`` (rows, columns)."""
+    x, y, w, h = window
+    pad = max(CROP_PAD_MIN_PX, int(np.ceil(CROP_PAD_FRACTION * max(w, h))))
+    x0, y0 = max(x - pad, 0), max(y - pad, 0)
+    x1, y1 = min(x + w + pad, shape[1]), min(y + h + pad, shape[0])
+    return (x0, y0, max(x1 - x0, 1), max(y1 - y0, 1))
+
+
+def _merge_inside(windows: list[Window]) -> list[Window]:
+    """The windows without those inside another (stored once), in their order."""
+    out: list[Window] = []
+    for k, (x, y, w, h) in enumerate(windows):
+        inside = any(
+            j != k
+            and ox <= x
+            and oy <= y
+            and x + w <= ox + ow
+            and y + h <= oy + oh
+            and ((ox, oy, ow, oh) != (x, y, w, h) or j < k)
+            for j, (ox, oy, ow, oh) in enumerate(windows)
+        )
+        if not inside:
+            out.append((x, y, w, h))
+    return out
 
 
 def recorded_tolerance_mm(stage: Stage) -> float | None:

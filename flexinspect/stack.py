@@ -35,9 +35,10 @@ at one z replays on a stage whose travel is ``[z, z]``.
 from __future__ import annotations
 
 import bisect
-import itertools
+import math
+import re
 from collections import OrderedDict
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -45,7 +46,16 @@ from typing import Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    NonNegativeInt,
+    PositiveFloat,
+    PositiveInt,
+    ValidationError,
+    model_validator,
+)
 
 from flexinspect.errors import InputError, ReplayError
 from flexinspect.fsio import write_atomic
@@ -60,7 +70,16 @@ from flexinspect.images import (
 )
 from flexinspect.lighting import quantise, superpose
 from flexinspect.lightstate import LightState
-from flexinspect.yamlio import YamlDocument, load_yaml, validate
+from flexinspect.yamlio import (  # the rules of yamlio's loader, kept by the fast path
+    _NOT_TEXT,
+    Limits,
+    Loc,
+    Position,
+    YamlDocument,
+    _number_mistakes,
+    load_yaml,
+    validate,
+)
 
 __all__ = [  # read_image, to_gray and write_image live in flexinspect.images
     "FORMAT",
@@ -86,6 +105,8 @@ STRICT_TOLERANCE_MM = 0.001
 #: A frame at most this far from the asked z answers it exactly.
 EXACT_Z_MM = 1e-6
 _EPS = 1e-9
+#: A window of a frame: x, y (its top-left corner), width and height in pixels.
+Window = tuple[int, int, int, int]
 DEFAULT_CACHE_BYTES = 512 * 1024 * 1024
 
 
@@ -100,6 +121,14 @@ class FrameSpec(BaseModel):
     image: str = Field(description="Image path relative to the stack directory.")
     z_mm: float = Field(description="Camera position at which the frame was taken.")
     lights: LightState = Field(default_factory=LightState)
+    roi_px: tuple[NonNegativeInt, NonNegativeInt, PositiveInt, PositiveInt] | None = Field(
+        None,
+        description="[x, y, w, h] of the full frame that this image holds (an extension "
+        "of flexinspect-stack/1 written by record --crop windows): the image is that "
+        "window only. The frames of one light state and z that give roi_px are pieces of "
+        "one grab, which a replay pastes into a frame of the full frames' size (zero "
+        "elsewhere). Default: the image is the full frame.",
+    )
 
 
 class TruthLeads(BaseModel):
@@ -159,6 +188,11 @@ class StackSpec(BaseModel):
         if self.saturation <= self.black_level:
             raise ValueError(
                 f"saturation ({self.saturation}) must be above black_level ({self.black_level})"
+            )
+        if all(f.roi_px is not None for f in self.frames):
+            raise ValueError(
+                "every frame gives roi_px; expected at least one full frame (without "
+                "roi_px), which gives the size the cropped frames are pasted into"
             )
         return self
 
@@ -221,6 +255,8 @@ class Answer:
     kind: Literal["exact", "nearest", "superposed"]
     dz_mm: float
     frames: tuple[int, ...]
+    #: The gain of each frame of a superposed answer (empty otherwise).
+    gains: tuple[float, ...] = ()
 
 
 class Stack:
@@ -248,22 +284,30 @@ class Stack:
         self._first: tuple[int, ImageHeader] | None = None  # what every frame must match
         self.decodes = 0
 
+        # Frames of one light state and z are one grab: one full frame, or the crops
+        # (roi_px) of one grab, answered together (``_pieces``: first index -> all).
         by_state: dict[LightState, list[tuple[float, int]]] = {}
+        self._pieces: dict[int, list[int]] = {}
+        self._group_of: dict[int, int] = {}  # every crop -> the first frame of its grab
         for i, frame in enumerate(spec.frames):
             by_state.setdefault(frame.lights, []).append((frame.z_mm, i))
         for state, entries in by_state.items():
             entries.sort()
-            for (z0, i0), (z1, i1) in itertools.pairwise(entries):
-                if abs(z1 - z0) <= _EPS:
-                    raise InputError(
-                        f"{doc.where(('frames', i1))}: frames[{i1}] repeats frames[{i0}]: "
-                        f"both are {state.describe()} at z = {z1:g} mm; expected one frame "
-                        "per light state and z"
-                    )
+            groups: list[list[tuple[float, int]]] = []
+            for entry in entries:
+                if groups and abs(entry[0] - groups[-1][0][0]) <= _EPS:
+                    groups[-1].append(entry)
+                else:
+                    groups.append([entry])
+            for group in groups:
+                self._check_group(state, [i for _, i in group])
+            by_state[state] = [min(group, key=lambda e: e[1]) for group in groups]
         self._by_state = by_state
+        self._full = next(i for i, f in enumerate(spec.frames) if f.roi_px is None)
 
         basis: dict[str, dict[float, _Basis]] = {}
-        for i, frame in enumerate(spec.frames):
+        for i in sorted(i for entries in by_state.values() for _, i in entries):
+            frame = spec.frames[i]
             single = frame.lights.single_source()
             if single is None:
                 continue
@@ -275,6 +319,32 @@ class Stack:
         self._basis = {
             name: sorted(per_z.values(), key=lambda b: b.z_mm) for name, per_z in basis.items()
         }
+
+    def _check_group(self, state: LightState, indices: list[int]) -> None:
+        """One grab: a full frame alone, or crops (roi_px) of distinct windows."""
+        if len(indices) == 1:
+            if self.frames[indices[0]].roi_px is not None:
+                self._pieces[indices[0]] = indices
+                self._group_of[indices[0]] = indices[0]
+            return
+        order = sorted(indices)
+        first = order[0]
+        rois: dict[tuple[int, int, int, int], int] = {}
+        for i in order:
+            roi = self.frames[i].roi_px
+            whole = roi is None or self.frames[first].roi_px is None
+            k = first if whole else rois.get(roi)  # type: ignore[arg-type]
+            if k is not None and k != i:
+                raise InputError(
+                    f"{self.doc.where(('frames', i))}: frames[{i}] repeats frames[{k}]: "
+                    f"both are {state.describe()} at z = {self.frames[i].z_mm:g} mm; "
+                    "expected one frame per light state and z (or crops of distinct "
+                    "windows, each with its roi_px)"
+                )
+            if roi is not None:
+                rois[roi] = i
+        self._pieces[first] = order
+        self._group_of.update((i, first) for i in order)
 
     # -- facts ------------------------------------------------------------------------
 
@@ -363,7 +433,7 @@ class Stack:
     def shape(self) -> tuple[int, int]:
         """(rows, columns) of the frames (reads the first frame's header when needed)."""
         if self._first is None:
-            self.header(0)
+            self.header(self._full)
         assert self._first is not None
         header = self._first[1]
         return (header.height, header.width)
@@ -371,7 +441,9 @@ class Stack:
     # -- frames -----------------------------------------------------------------------
 
     def _resolve_image(self, i: int, frame: FrameSpec) -> Path:
-        where = self.doc.where(("frames", i, "image"))
+        # (the place is found only for a message: a document read by libyaml finds
+        # positions by reading the file again)
+        where = _Where(self.doc, ("frames", i, "image"))
         rel = Path(frame.image)
         if rel.is_absolute() or frame.image.startswith(("/", "\\")):
             raise InputError(
@@ -404,7 +476,8 @@ class Stack:
 
     def header(self, index: int) -> ImageHeader:
         """The header of frame ``index``, checked against the pixel limit and against
-        the first frame read (same size, same bit depth), before anything is decoded."""
+        the first full frame read (same size, same bit depth; a crop: the size of its
+        ``roi_px``, inside the full frame), before anything is decoded."""
         header = self._headers.get(index)
         if header is not None:
             return header
@@ -414,40 +487,84 @@ class Stack:
             check_header(path, header, max_pixels=self.max_image_pixels)
         except InputError as exc:
             raise InputError(f"{exc} (frames[{index}] of {self.path})") from None
-        if self._first is None:
+        roi = self.frames[index].roi_px
+        if self._first is None and roi is None:
             self._first = (index, header)
-        else:
-            k, first = self._first
-            size, first_size = (header.width, header.height), (first.width, first.height)
-            if size != first_size:
+        elif self._first is None:
+            self.header(self._full)
+        assert self._first is not None
+        k, first = self._first
+        size, first_size = (header.width, header.height), (first.width, first.height)
+        if roi is not None:
+            x, y, w, h = roi
+            if size != (w, h):
                 raise InputError(
-                    f"{path}: frames[{index}] is {size[0]} x {size[1]} px but frames[{k}] "
-                    f"is {first_size[0]} x {first_size[1]} px; expected every frame of "
-                    f"{self.path} to have the same size"
+                    f"{path}: frames[{index}] is {size[0]} x {size[1]} px but its roi_px "
+                    f"{list(roi)} is {w} x {h} px; expected the image of its window"
                 )
-            if header.depth_class != first.depth_class:
+            if x + w > first.width or y + h > first.height:
                 raise InputError(
-                    f"{path}: frames[{index}] is {header.depth_class}-bit but frames[{k}] "
-                    f"is {first.depth_class}-bit; expected every frame of {self.path} to "
-                    "have the same bit depth"
+                    f"{self.doc.where(('frames', index, 'roi_px'))}: frames[{index}].roi_px "
+                    f"{list(roi)} reaches beyond the {first.width} x {first.height} px of "
+                    f"the full frames (frames[{k}]); expected a window inside them"
                 )
+        elif size != first_size:
+            raise InputError(
+                f"{path}: frames[{index}] is {size[0]} x {size[1]} px but frames[{k}] "
+                f"is {first_size[0]} x {first_size[1]} px; expected every frame of "
+                f"{self.path} to have the same size"
+            )
+        if header.depth_class != first.depth_class:
+            raise InputError(
+                f"{path}: frames[{index}] is {header.depth_class}-bit but frames[{k}] "
+                f"is {first.depth_class}-bit; expected every frame of {self.path} to "
+                "have the same bit depth"
+            )
         self._headers[index] = header
         return header
 
-    def image(self, index: int) -> np.ndarray:
-        """The decoded frame ``index`` (read-only; cached)."""
-        cached = self._cache.get(index)
-        if cached is not None:
-            return cached
+    def _decode(self, index: int) -> np.ndarray:
         header = self.header(index)
         try:
             image = read_image(self._paths[index], max_pixels=self.max_image_pixels, header=header)
         except InputError as exc:
             raise InputError(f"{exc} (frames[{index}] of {self.path})") from None
         self.decodes += 1
+        return image
+
+    def image(self, index: int) -> np.ndarray:
+        """The decoded frame ``index`` (read-only; cached). A crop (``roi_px``) comes
+        as the grab it is part of: every crop of its light state and z pasted into a
+        frame of the full size, zero elsewhere; only the crops are decoded."""
+        pieces = self._pieces.get(index)
+        if pieces is None and index in self._group_of:
+            index = self._group_of[index]
+            pieces = self._pieces[index]
+        cached = self._cache.get(index)
+        if cached is not None:
+            return cached
+        if pieces is None:
+            image = self._decode(index)
+        else:
+            crops = [self._decode(i) for i in pieces]
+            image = np.zeros(self.shape, dtype=crops[0].dtype)
+            for i, crop in zip(pieces, crops, strict=True):
+                x, y, w, h = self.frames[i].roi_px  # type: ignore[misc]
+                image[y : y + h, x : x + w] = crop
         image.setflags(write=False)
         self._cache.put(index, image)
         return image
+
+    def crop_windows(self) -> list[Window]:
+        """Every distinct ``roi_px`` of the stack (empty: no frame is a crop)."""
+        return list(dict.fromkeys(f.roi_px for f in self.frames if f.roi_px is not None))
+
+    def rois(self, index: int) -> list[tuple[int, int, int, int]] | None:
+        """The windows the grab of frame ``index`` holds, or None for a full frame."""
+        pieces = self._pieces.get(index)
+        if pieces is None:
+            return None
+        return [roi for roi in (self.frames[i].roi_px for i in pieces) if roi is not None]
 
     def check_headers(self) -> None:
         """Read every frame's header (nothing is decoded): every file a PNG, TIFF or
@@ -516,23 +633,80 @@ class Stack:
         """The image under ``state`` at ``z_mm`` (DESIGN.md replay rules 1-3)."""
         return self.answer(state, z_mm)[0]
 
-    def answer(self, state: LightState, z_mm: float) -> tuple[np.ndarray, Answer]:
+    def answer(
+        self,
+        state: LightState,
+        z_mm: float,
+        *,
+        windows: Sequence[Window] | None = None,
+        check_windows: bool = False,
+    ) -> tuple[np.ndarray, Answer]:
         """The image under ``state`` at ``z_mm`` and how it was answered.
 
         Raises :class:`ReplayError` naming the state, the z and what the stack holds
         when neither a frame of the state nor superposition answers within the
-        tolerance (under :attr:`strict`, ``z_tolerance_mm`` or else 0.001 mm).
+        tolerance (under :attr:`strict`, ``z_tolerance_mm`` or else 0.001 mm). With
+        ``check_windows``, an answer from crops (``roi_px``) must hold every one of
+        ``windows`` (:meth:`check_windows`), before anything is decoded.
         """
+        found = self.locate(state, z_mm)
+        if check_windows:
+            self.check_windows(found, windows, state, z_mm)
+        return self.compose(found), found
+
+    def locate(self, state: LightState, z_mm: float) -> Answer:
+        """Which frames answer ``state`` at ``z_mm`` (nothing is decoded); see
+        :meth:`answer`."""
         index = self.lookup(state, z_mm)
         if index is not None:
             dz = abs(self.frames[index].z_mm - z_mm)
             kind: Literal["exact", "nearest"] = "exact" if dz <= EXACT_Z_MM else "nearest"
-            return self.image(index), Answer(kind, dz, (index,))
+            return Answer(kind, dz, (index,))
         plan = self.superposition_plan(state, z_mm)
         if plan is not None:
             dz = max(abs(self.frames[i].z_mm - z_mm) for i, _ in plan)
-            return self.superpose(plan), Answer("superposed", dz, tuple(i for i, _ in plan))
+            return Answer("superposed", dz, tuple(i for i, _ in plan), tuple(g for _, g in plan))
         raise ReplayError(self._miss_message(state, z_mm))
+
+    def compose(self, found: Answer) -> np.ndarray:
+        """The image of an answer :meth:`locate` gave."""
+        if found.kind == "superposed":
+            return self.superpose(list(zip(found.frames, found.gains, strict=True)))
+        return self.image(found.frames[0])
+
+    def check_windows(
+        self, found: Answer, windows: Sequence[Window] | None, state: LightState, z_mm: float
+    ) -> None:
+        """Refuse an answer from crops that do not hold every one of ``windows`` (the
+        windows the grab will be read in; None: not known, so no crop can answer).
+
+        Raises
+        ------
+        ReplayError
+            Naming the frame, its windows and the first window outside them.
+        """
+        for index in found.frames:
+            rois = self.rois(index)
+            if rois is None:
+                continue
+            where = (
+                f"{self.path}: the grab of {state.describe()} at z = {z_mm:g} mm is "
+                f"answered by frames[{index}], which holds only the windows "
+                f"{', '.join(str(list(r)) for r in rois)} (roi_px: a recording with "
+                "--crop windows)"
+            )
+            if windows is None:
+                raise ReplayError(
+                    f"{where}, and the windows the grab is read in are not known (the "
+                    "parts were not segmented yet); expected full frames there"
+                )
+            for window in windows:
+                if not covered(window, rois):
+                    raise ReplayError(
+                        f"{where}; the grab needs the window {list(window)}, which lies "
+                        "outside them (the recording segmented other windows: other "
+                        "recipes, or a stack of another scene)"
+                    )
 
     def _tolerance_origin(self) -> str:
         if self.spec.z_tolerance_mm is not None:
@@ -578,6 +752,30 @@ class Stack:
         return f"{head}; the stack holds {held}{more}"
 
 
+class _Where:
+    """A document's ``file:line:col`` of a place, found when it is formatted."""
+
+    def __init__(self, doc: YamlDocument, loc: Loc) -> None:
+        self.doc, self.loc = doc, loc
+
+    def __str__(self) -> str:
+        return self.doc.where(self.loc)
+
+
+def covered(window: Window, rois: Sequence[Window]) -> bool:
+    """Whether the crops ``rois`` together cover every pixel of ``window``."""
+    x, y, w, h = window
+    if w <= 0 or h <= 0:
+        return True
+    left = np.ones((h, w), dtype=bool)
+    for rx, ry, rw, rh in rois:
+        x0, y0 = max(rx - x, 0), max(ry - y, 0)
+        x1, y1 = min(rx + rw - x, w), min(ry + rh - y, h)
+        if x0 < x1 and y0 < y1:
+            left[y0:y1, x0:x1] = False
+    return not left.any()
+
+
 def _z_summary(zs: list[float]) -> str:
     if not zs:
         return "no z"
@@ -618,13 +816,17 @@ def open_stack(
         raise InputError(f"{directory}: no such stack directory")
     if not yaml_path.is_file():
         raise InputError(f"{directory}: not a stack: {STACK_FILE} is missing")
-    doc = load_yaml(yaml_path, what="stack file")
-    if isinstance(doc.data, dict) and doc.data.get("format") not in (None, FORMAT):
-        raise InputError(
-            f"{doc.where(('format',))}: format: unknown stack format "
-            f"{doc.data.get('format')!r}; expected {FORMAT!r}"
-        )
-    spec = validate(doc, StackSpec)
+    fast = _load_fast(yaml_path)
+    if fast is not None:
+        spec, doc = fast
+    else:
+        doc = load_yaml(yaml_path, what="stack file")
+        if isinstance(doc.data, dict) and doc.data.get("format") not in (None, FORMAT):
+            raise InputError(
+                f"{doc.where(('format',))}: format: unknown stack format "
+                f"{doc.data.get('format')!r}; expected {FORMAT!r}"
+            )
+        spec = validate(doc, StackSpec)
     return Stack(
         directory,
         spec,
@@ -633,6 +835,106 @@ def open_stack(
         max_image_pixels=max_image_pixels,
         strict=strict,
     )
+
+
+# -- reading stack.yaml fast ----------------------------------------------------------
+
+#: What sends a stack file to the positioned loader at once: anchors, aliases, tags and
+#: merge keys (whose limits and rules it enforces).
+_NOT_PLAIN = re.compile(r"[&*!]|<<")
+
+
+class _UniqueKeyLoader(yaml.CSafeLoader):
+    """libyaml's parser with the safe constructor, refusing a key given twice (the
+    positioned loader then names both lines)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        keys = [self.construct_object(k, deep=True) for k, _ in node.value]
+        if len(set(keys)) != len(keys):  # an unhashable key: TypeError, the slow path
+            raise yaml.constructor.ConstructorError(None, None, "a key given twice")
+        return super().construct_mapping(node, deep=deep)
+
+
+def _plain_and_finite(data: Any, limits: Limits) -> bool:
+    """Every number finite, at most ``limits.max_nodes`` nodes nested at most
+    ``limits.max_depth`` deep (walked without recursion)."""
+    todo: list[tuple[Any, int]] = [(data, 0)]
+    nodes = 0
+    while todo:
+        value, depth = todo.pop()
+        nodes += 1
+        if nodes > limits.max_nodes or depth > limits.max_depth:
+            return False
+        if isinstance(value, float) and not math.isfinite(value):
+            return False
+        if isinstance(value, dict):
+            todo.extend((k, depth + 1) for k in value)
+            todo.extend((v, depth + 1) for v in value.values())
+        elif isinstance(value, list):
+            todo.extend((v, depth + 1) for v in value)
+    return True
+
+
+class _LazyPositions(YamlDocument):
+    """A document read by libyaml: positions are found (by the positioned loader) only
+    when an error message asks for one."""
+
+    def __init__(self, path: Path, data: Any) -> None:
+        super().__init__(path=path, data=data, positions={})
+        self._loaded = False
+
+    def _load(self) -> None:
+        if not self._loaded:
+            self._loaded = True
+            try:
+                doc = load_yaml(self.path, what="stack file")
+            except InputError:
+                return  # the file changed since: messages name the file, not the line
+            self.positions, self.values = doc.positions, doc.values
+
+    def position(self, loc: Loc) -> Position | None:
+        self._load()
+        return super().position(loc)
+
+    def where_value(self, loc: Loc) -> str:
+        self._load()
+        return super().where_value(loc)
+
+
+def _load_fast(path: Path) -> tuple[StackSpec, YamlDocument] | None:
+    """``stack.yaml`` parsed by libyaml (``yaml.CSafeLoader``) and validated, or None
+    whenever anything is off (then the positioned loader reads it again, to refuse it
+    with a line and column, or to read what libyaml cannot).
+
+    A stack lists every frame: the positioned loader, in pure Python, takes about ten
+    times as long for a recording of a thousand frames. What it checks is kept: the
+    size limit and the text rules, a key given twice (the constructor above),
+    non-finite numbers and texts read as numbers, the node and depth limits (a walk of
+    the data); anchors, aliases, tags and merge keys go to it directly.
+    """
+    if not getattr(yaml, "__with_libyaml__", False):
+        return None
+    limits = Limits.for_kind("stack file")
+    try:
+        if path.stat().st_size > limits.max_bytes:
+            return None
+        text = path.read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+    if _NOT_PLAIN.search(text) or _NOT_TEXT.search(text):
+        return None
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
+    except (yaml.YAMLError, ValueError, TypeError, RecursionError):
+        return None
+    if not isinstance(data, dict) or not _plain_and_finite(data, limits):
+        return None
+    if _number_mistakes(StackSpec, data):  # the texts validate() refuses as numbers
+        return None
+    try:
+        return StackSpec.model_validate(data), _LazyPositions(path, data)
+    except ValidationError:
+        return None
 
 
 # -- writing --------------------------------------------------------------------------
@@ -664,8 +966,13 @@ class StackWriter:
         travel_mm: tuple[float, float] | None = None,
         overwrite: bool = False,
         frame_dir: str = "frames",
+        smallest: bool = False,
     ) -> None:
         self.directory = Path(directory)
+        #: Write every image as small as the format allows (:func:`write_image`).
+        self.smallest = smallest
+        #: (rows, columns) of the full frames, once one is written.
+        self.shape: tuple[int, int] | None = None
         if (self.directory / STACK_FILE).exists() and not overwrite:
             raise InputError(
                 f"{self.directory}: a stack is already there; choose another --out or "
@@ -689,22 +996,53 @@ class StackWriter:
             self._header["z_tolerance_mm"] = float(z_tolerance_mm)
         self.frames: list[dict[str, Any]] = []
         self._truth: dict[str, Any] | None = None
-        self._seen: set[tuple[LightState, float]] = set()
+        self._seen: set[tuple[LightState, float, tuple[int, int, int, int] | None]] = set()
         self.closed = False
 
-    def add(self, image: np.ndarray, z_mm: float, lights: LightState) -> str:
+    def add(
+        self,
+        image: np.ndarray,
+        z_mm: float,
+        lights: LightState,
+        *,
+        roi_px: tuple[int, int, int, int] | None = None,
+    ) -> str:
         """Write one frame; returns its path relative to the stack directory.
 
-        A second frame for the same light state and z replaces nothing: it is refused.
+        With ``roi_px`` (x, y, w, h), ``image`` is that window of a grab (a crop: one
+        of several of the same light state and z, each of its own window). A second
+        frame for the same light state, z and window replaces nothing: it is refused.
         """
-        key = (lights, round(float(z_mm), 9))
+        key = (lights, round(float(z_mm), 9), roi_px)
         if key in self._seen:
             raise ValueError(f"a frame for {lights.describe()} at z = {z_mm:g} mm is already in")
+        if roi_px is not None and image.shape != (roi_px[3], roi_px[2]):
+            raise ValueError(f"a crop of {image.shape[::-1]} px for roi_px {list(roi_px)}")
         rel = f"{self._frame_dir}/{len(self.frames):04d}.png"
-        write_image(self.directory / rel, image)
+        write_image(self.directory / rel, image, smallest=self.smallest)
         self._seen.add(key)
-        self.frames.append({"image": rel, "z_mm": float(z_mm), "lights": lights.to_dict()})
+        frame: dict[str, Any] = {"image": rel, "z_mm": float(z_mm), "lights": lights.to_dict()}
+        if roi_px is not None:
+            frame["roi_px"] = [int(v) for v in roi_px]
+        elif self.shape is None:
+            self.shape = (int(image.shape[0]), int(image.shape[1]))
+        self.frames.append(frame)
         return rel
+
+    def read_back(self, indices: Sequence[int]) -> np.ndarray:
+        """The grab that frames ``indices`` were written for, read back from the files:
+        a full frame, or its crops pasted into a frame of the full frames' size (zero
+        elsewhere), as a replay answers it."""
+        images = [read_image(self.directory / self.frames[i]["image"]) for i in indices]
+        if len(indices) == 1 and "roi_px" not in self.frames[indices[0]]:
+            return images[0]
+        if self.shape is None:
+            raise ValueError("crops need a full frame before them: it gives their size")
+        out = np.zeros(self.shape, dtype=images[0].dtype)
+        for i, crop in zip(indices, images, strict=True):
+            x, y, w, h = self.frames[i]["roi_px"]
+            out[y : y + h, x : x + w] = crop
+        return out
 
     def set_truth(self, truth: dict[str, Any] | None) -> None:
         self._truth = truth

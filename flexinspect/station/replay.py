@@ -13,13 +13,14 @@ travel is ``[z, z]``: it cannot move, and there is no focus to search.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from flexinspect.errors import InputError
-from flexinspect.stack import Stack, open_stack
+from flexinspect.errors import InputError, ReplayError
+from flexinspect.stack import Stack, Window, covered, open_stack
 from flexinspect.station.base import (
     MemoryLights,
     MemoryStage,
@@ -51,6 +52,11 @@ class ReplayCamera:
     With ``read_back``, the state and z are read back from the devices
     (``lights.read_state()``, ``stage.read_z()``: a Modbus station's registers), so the
     frame is the one for where the station really is.
+
+    A grab answered from crops (a recording with ``--crop windows``) must hold every
+    window the procedure reads (:meth:`use_windows`, told once the parts are
+    segmented); otherwise it is a :class:`~flexinspect.errors.ReplayError` naming the
+    frame and the window, never a frame of zeros where the procedure looks.
     """
 
     def __init__(self, stack: Stack, lights: Any, stage: Any, *, read_back: bool = False) -> None:
@@ -60,10 +66,28 @@ class ReplayCamera:
         self.read_back = read_back
         self.grabs = 0
         self._answers = {"exact": 0, "nearest": 0, "superposed": 0}
+        self.windows: list[Window] | None = None
+
+    def use_windows(self, windows: Sequence[Window]) -> None:
+        """The windows the procedure reads from now on (see the class docstring)."""
+        self.windows = list(windows)
+
+    def check_read(self, what: str, windows: Sequence[Window]) -> None:
+        """Refuse a window a chip (``what``) was read in that the stack's crops do not
+        hold (a stack without crops holds every window)."""
+        rois = self.stack.crop_windows()
+        for window in windows if rois else ():
+            if not covered(window, rois):
+                raise ReplayError(
+                    f"{self.stack.path}: {what} was read in the window {list(window)}, "
+                    "outside the crops the stack holds (roi_px: "
+                    f"{', '.join(str(list(r)) for r in rois)}); expected a recording "
+                    "that kept it"
+                )
 
     def grab(self) -> np.ndarray:
         state, z = where_station_is(self.lights, self.stage, read_back=self.read_back)
-        image, answer = self.stack.answer(state, z)
+        image, answer = self.stack.answer(state, z, windows=self.windows, check_windows=True)
         self.grabs += 1
         self._answers[answer.kind] += 1
         return image
