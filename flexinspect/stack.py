@@ -35,8 +35,9 @@ at one z replays on a stage whose travel is ``[z, z]``.
 from __future__ import annotations
 
 import bisect
-import math
+import os
 import re
+import stat
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -76,7 +77,6 @@ from flexinspect.yamlio import (  # the rules of yamlio's loader, kept by the fa
     Loc,
     Position,
     YamlDocument,
-    _number_mistakes,
     load_yaml,
     validate,
 )
@@ -278,6 +278,8 @@ class Stack:
         self.frames = spec.frames
         self.max_image_pixels = max_image_pixels
         self.strict = strict
+        self._root = directory.resolve()
+        self._real_dirs: dict[Path, Path] = {}
         self._paths = [self._resolve_image(i, f) for i, f in enumerate(spec.frames)]
         self._cache = _ByteLRU(cache_bytes)
         self._headers: dict[int, ImageHeader] = {}
@@ -456,9 +458,9 @@ class Stack:
                 "path inside the stack directory"
             )
         path = self.directory / rel
-        root = self.directory.resolve()
+        root = self._root
         try:
-            real = path.resolve(strict=True)
+            real = self._real_path(rel)
         except FileNotFoundError:
             raise InputError(
                 f"{where}: frames[{i}].image: {frame.image!r} does not exist in {self.directory}"
@@ -472,6 +474,18 @@ class Stack:
             )
         if not real.is_file():
             raise InputError(f"{where}: frames[{i}].image: {frame.image!r} is not a file")
+        return path
+
+    def _real_path(self, rel: Path) -> Path:
+        """``rel`` resolved (links followed), its directory resolved once per stack: a
+        recording names a thousand files in one directory."""
+        folder = self._real_dirs.get(rel.parent)
+        if folder is None:
+            folder = (self.directory / rel.parent).resolve(strict=True)
+            self._real_dirs[rel.parent] = folder
+        path = folder / rel.name
+        if stat.S_ISLNK(os.lstat(path).st_mode):
+            return path.resolve(strict=True)
         return path
 
     def header(self, index: int) -> ImageHeader:
@@ -844,35 +858,60 @@ def open_stack(
 _NOT_PLAIN = re.compile(r"[&*!]|<<")
 
 
-class _UniqueKeyLoader(yaml.CSafeLoader):
-    """libyaml's parser with the safe constructor, refusing a key given twice (the
-    positioned loader then names both lines)."""
+#: A text that reads as a number (what :func:`flexinspect.yamlio.validate` checks where
+#: the model expects one); anywhere in a stack file it sends it to the slow path.
+_NUMBER_LIKE = re.compile(
+    r"[-+]?(\d[\d_]*\.?\d*|\.\d+)([eE][-+]?\d+)?|[-+]?(nan|inf|infinity)", re.IGNORECASE
+)
+_PLAIN_INT = re.compile(r"[-+]?(0|[1-9][0-9]*)")
+_PLAIN_FLOAT = re.compile(r"[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?")
+_TAG = "tag:yaml.org,2002:"
 
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
-        keys = [self.construct_object(k, deep=True) for k, _ in node.value]
-        if len(set(keys)) != len(keys):  # an unhashable key: TypeError, the slow path
-            raise yaml.constructor.ConstructorError(None, None, "a key given twice")
-        return super().construct_mapping(node, deep=deep)
+
+class _Slow(Exception):
+    """Something the fast path leaves to the positioned loader."""
 
 
-def _plain_and_finite(data: Any, limits: Limits) -> bool:
-    """Every number finite, at most ``limits.max_nodes`` nodes nested at most
-    ``limits.max_depth`` deep (walked without recursion)."""
-    todo: list[tuple[Any, int]] = [(data, 0)]
-    nodes = 0
-    while todo:
-        value, depth = todo.pop()
-        nodes += 1
-        if nodes > limits.max_nodes or depth > limits.max_depth:
-            return False
-        if isinstance(value, float) and not math.isfinite(value):
-            return False
-        if isinstance(value, dict):
-            todo.extend((k, depth + 1) for k in value)
-            todo.extend((v, depth + 1) for v in value.values())
-        elif isinstance(value, list):
-            todo.extend((v, depth + 1) for v in value)
-    return True
+class _Plain:
+    """Plain data from the nodes libyaml composed, for what a recording writes: mappings
+    with text keys (none twice), sequences, texts, decimal integers, finite decimal
+    floats and nulls. Anything else (booleans, other number spellings, merge keys, a
+    text that reads as a number, more nodes or depth than the limits) is :class:`_Slow`:
+    the positioned loader reads it, refuses it with its place or reads it its way."""
+
+    def __init__(self, limits: Limits) -> None:
+        self.limits = limits
+        self.nodes = 0
+
+    def data(self, node: yaml.Node, depth: int = 0) -> Any:
+        self.nodes += 1
+        if self.nodes > self.limits.max_nodes or depth > self.limits.max_depth:
+            raise _Slow
+        if isinstance(node, yaml.ScalarNode):
+            value, tag = node.value, node.tag
+            if tag == _TAG + "str":
+                if _NUMBER_LIKE.fullmatch(value.strip()):
+                    raise _Slow
+                return value
+            if tag == _TAG + "int" and _PLAIN_INT.fullmatch(value):
+                return int(value)
+            if tag == _TAG + "float" and _PLAIN_FLOAT.fullmatch(value):
+                return float(value)
+            if tag == _TAG + "null":
+                return None
+            raise _Slow
+        if isinstance(node, yaml.SequenceNode) and node.tag == _TAG + "seq":
+            return [self.data(item, depth + 1) for item in node.value]
+        if isinstance(node, yaml.MappingNode) and node.tag == _TAG + "map":
+            out: dict[str, Any] = {}
+            for key, item in node.value:
+                if not isinstance(key, yaml.ScalarNode) or key.tag != _TAG + "str":
+                    raise _Slow
+                if key.value in out:
+                    raise _Slow  # a key given twice: the positioned loader names both lines
+                out[key.value] = self.data(item, depth + 1)
+            return out
+        raise _Slow
 
 
 class _LazyPositions(YamlDocument):
@@ -906,11 +945,12 @@ def _load_fast(path: Path) -> tuple[StackSpec, YamlDocument] | None:
     whenever anything is off (then the positioned loader reads it again, to refuse it
     with a line and column, or to read what libyaml cannot).
 
-    A stack lists every frame: the positioned loader, in pure Python, takes about ten
-    times as long for a recording of a thousand frames. What it checks is kept: the
-    size limit and the text rules, a key given twice (the constructor above),
-    non-finite numbers and texts read as numbers, the node and depth limits (a walk of
-    the data); anchors, aliases, tags and merge keys go to it directly.
+    A stack lists every frame: the positioned loader, in pure Python, takes several
+    times as long for a recording of a thousand frames (and PyYAML's constructor, in
+    Python too, most of libyaml's time: :class:`_Plain` builds the data instead). What
+    the positioned loader checks is kept: the size limit and the text rules, a key
+    given twice, non-finite numbers and texts read as numbers, the node and depth
+    limits; anchors, aliases, tags and merge keys go to it directly.
     """
     if not getattr(yaml, "__with_libyaml__", False):
         return None
@@ -923,13 +963,15 @@ def _load_fast(path: Path) -> tuple[StackSpec, YamlDocument] | None:
         return None
     if _NOT_PLAIN.search(text) or _NOT_TEXT.search(text):
         return None
+    loader = yaml.CSafeLoader(text)
     try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)
-    except (yaml.YAMLError, ValueError, TypeError, RecursionError):
+        node = loader.get_single_node()
+        data = _Plain(limits).data(node) if node is not None else None
+    except (_Slow, yaml.YAMLError, ValueError, TypeError, RecursionError):
         return None
-    if not isinstance(data, dict) or not _plain_and_finite(data, limits):
-        return None
-    if _number_mistakes(StackSpec, data):  # the texts validate() refuses as numbers
+    finally:
+        loader.dispose()
+    if not isinstance(data, dict):
         return None
     try:
         return StackSpec.model_validate(data), _LazyPositions(path, data)
