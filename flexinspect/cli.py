@@ -560,7 +560,7 @@ def _source(
     type=click.Choice(["none", "windows"]),
     default="none",
     show_default=True,
-    help="windows: keep the backlight sweep's frames whole and, of every later grab, "
+    help="With windows, keep the backlight sweep's frames whole and, of every later grab, "
     "only the parts' windows (roi_px), every image compressed as much as PNG allows: a "
     "recording small enough to keep; a replay answers only those windows.",
 )
