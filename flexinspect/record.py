@@ -1,4 +1,4 @@
-"""Recording a run: every grabbed frame, with its light state and z, into a stack.
+"""Recording a run: every grabbed frame (or its windows), with its state and z, in a stack.
 
 A :class:`RecordingCamera` stands in front of the station's camera and writes each frame
 it passes on into a ``flexinspect-stack/1`` stack (:class:`~flexinspect.stack.StackWriter`)
@@ -10,6 +10,17 @@ stack answers, and ``flexinspect run --replay`` reproduces the report.
 With ``basis``, after each window's autofocus one frame per single source (backlight,
 each layer clear and diffused, projector) is recorded at the focused z, so that a replay
 can also answer light states the run did not try, by superposition.
+
+The recorder keeps no frame in memory, only where each (light state, z) went; a second
+grab there reads the frame back from the stack (memory flat in the number of frames).
+
+With ``crop="windows"`` (``record --crop windows``) the frames grabbed before the parts
+are segmented (the backlight sweep) are kept whole and, once :func:`tell_windows` gives
+the parts' windows (``job.inspect_into`` on the procedure's ``Segmented``), every later
+grab is written as one crop per window, padded a little, with its ``roi_px``; the
+procedure gets what a replay will answer (the crops pasted into zeros), and
+:func:`check_read` refuses a chip read in a window outside them. Images are then
+written as small as PNG allows (:data:`flexinspect.images.SMALLEST_PNG`).
 
 The stack's ``z_tolerance_mm`` is the stage's resolution (its ``resolution_mm``; a stage
 that lands exactly where it is sent, resolution 0, gets 1 nm): a replay answers a grab

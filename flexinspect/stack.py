@@ -25,6 +25,18 @@ memory can be replayed. Before a frame is decoded its header is read
 file raises it), or a size or bit depth other than the first frame's, is an
 :class:`~flexinspect.errors.InputError` naming the file.
 
+A frame may be a crop (``roi_px: [x, y, w, h]``, written by ``record --crop windows``):
+the frames of one light state and z that give ``roi_px`` are pieces of one grab, and
+the grab is answered as a frame of the full frames' size with every piece pasted in
+(zero elsewhere; only the pieces are decoded). A stack with crops needs one full frame
+(the backlight sweep's), which gives that size. :meth:`Stack.answer` with
+``check_windows`` refuses an answer from crops that do not hold every window the grab
+is read in (a :class:`~flexinspect.errors.ReplayError` naming the frame and the window).
+
+``stack.yaml`` is read by libyaml and validated; whatever is off (a validation error,
+a key given twice, anchors, a non-finite number) is read again by the positioned
+loader (:mod:`flexinspect.yamlio`), which refuses it with a line and column.
+
 Each answer says how it was made (:class:`Answer`: ``exact``, ``nearest`` or
 ``superposed``). A stack opened ``strict`` answers only within ``z_tolerance_mm`` (0.001
 mm when the stack gives none) of a frame of the state or of the single-source frames
