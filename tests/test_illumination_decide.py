@@ -141,7 +141,7 @@ def test_the_choice_is_a_real_grab_within_the_budget(table: Table, budget: int) 
     assert 1 <= len(grabbed) <= budget and out.grabbed == grabbed
     assert set(out.real) == set(grabbed) and out.chosen in out.real
     assert all(grabbed.count(i) <= 2 for i in grabbed)
-    crop, q, m = out.look
+    _crop, q, m = out.look
     assert q.q == table.measured[out.chosen] and m is not None
     assert m.count == table.real_leads[out.chosen]
     for i in grabbed:  # what the real grabs showed is kept on the candidates
